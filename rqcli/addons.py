@@ -1,0 +1,228 @@
+"""Add-on rewards r_R: loaded from a YAML expression or a Python file, validated every step.
+
+YAML (evaluated by :mod:`rqcli.safe_expr`, never ``eval``)::
+
+    name: cartpole_center
+    task: cartpole
+    description: keep the cart near the centre of the track
+    expression: -abs(x) / 2.4
+
+The expression sees ``obs``, ``action``, ``next_obs``, ``info`` and the task's features
+(``rq envs`` lists them; e.g. ``x``, ``theta``, ``force``, ``lane_index``, ``lanes``, ``z``, ``v_y``).
+
+Python: a file defining ``addon_reward(obs, action, next_obs, info) -> float``; ``info``
+holds the env's info plus the task's features. Optional module constants ``TASK``, ``NAME``,
+``DESCRIPTION``. Loading a Python add-on runs its code: only load files you trust.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from rqcli.errors import RQError
+from rqcli.safe_expr import SafeExpression
+from rqcli.tasks import Task, get_task
+
+BASE_NAMES = ("obs", "action", "next_obs", "info")
+
+
+class AddonError(RQError):
+    pass
+
+
+@dataclass
+class AddOn:
+    """A loaded add-on reward. Call it with one transition; it returns a finite float."""
+
+    name: str
+    path: Path
+    kind: str  # "yaml" | "python"
+    task: str | None
+    description: str
+    _fn: Callable[[Any, Any, Any, dict, dict], Any]
+    expression: str | None = None
+
+    def __call__(self, obs, action, next_obs, info: dict, features: dict) -> float:
+        value = self._fn(obs, action, next_obs, info, features)
+        return _check_value(value, self.path)
+
+    def describe(self) -> str:
+        return self.expression if self.expression else f"{self.path.name}:addon_reward"
+
+
+def _check_value(value: Any, path: Path) -> float:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise AddonError(
+            f"add-on {path} returned {value!r} ({type(value).__name__}); it must return one finite number"
+        ) from None
+    if arr.size != 1:
+        raise AddonError(
+            f"add-on {path} returned a value of shape {arr.shape}; it must return one number per step"
+        )
+    out = float(arr.reshape(()))
+    if not math.isfinite(out):
+        raise AddonError(f"add-on {path} returned {out}; add-on rewards must be finite")
+    return out
+
+
+def _resolve_path(path: str | Path) -> Path:
+    p = Path(path)
+    if not p.exists():
+        from rqcli.tasks.base import REWARDS_DIR
+
+        shipped = REWARDS_DIR / p.name
+        if p.parent == Path(".") and shipped.exists():
+            return shipped
+        raise AddonError(f"add-on file not found: {path} (shipped add-ons live in rewards/)")
+    if not p.is_file():
+        raise AddonError(f"add-on path is not a file: {path}")
+    return p
+
+
+def load_addon(path: str | Path, task: Task | str | None = None) -> AddOn:
+    """Load an add-on reward from ``.yaml``/``.yml`` or ``.py``; ``task`` checks names/compatibility."""
+    p = _resolve_path(path)
+    task_obj = get_task(task) if isinstance(task, str) else task
+    suffix = p.suffix.lower()
+    if suffix in (".yaml", ".yml"):
+        return _load_yaml(p, task_obj)
+    if suffix == ".py":
+        return _load_python(p, task_obj)
+    raise AddonError(f"add-on {p} must be a .yaml/.yml expression or a .py file")
+
+
+def _check_task(p: Path, declared: str | None, task: Task | None) -> Task | None:
+    if declared is not None and not isinstance(declared, str):
+        raise AddonError(f"add-on {p}: 'task' must be a task name or env id")
+    if task is None:
+        return get_task(declared) if declared else None
+    # compatible when the declared task computes the same features (e.g. highway / highway-fast)
+    if declared and get_task(declared).features is not task.features:
+        raise AddonError(f"add-on {p} is written for task '{declared}', not '{task.name}'; pick the matching add-on or task")
+    return task
+
+
+def _load_yaml(p: Path, task: Task | None) -> AddOn:
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark else ""
+        raise AddonError(f"malformed YAML in {p}{where}: {getattr(exc, 'problem', exc)}") from None
+    if not isinstance(data, dict):
+        raise AddonError(f"add-on {p} must be a YAML mapping with 'name' and 'expression'")
+    unknown = set(data) - {"name", "task", "env", "expression", "description"}
+    if unknown:
+        raise AddonError(f"add-on {p}: unknown keys {sorted(unknown)}; allowed: name, task, expression, description")
+    if "expression" not in data:
+        raise AddonError(f"add-on {p} has no 'expression'; e.g. expression: -abs(x) / 2.4")
+    expression = data["expression"]
+    if isinstance(expression, int | float):
+        expression = str(expression)
+    if not isinstance(expression, str):
+        raise AddonError(f"add-on {p}: 'expression' must be a string")
+    task = _check_task(p, data.get("task") or data.get("env"), task)
+    names = set(BASE_NAMES) | set(task.feature_names if task else ())
+    try:
+        expr = SafeExpression(expression, names)
+    except RQError as exc:
+        raise AddonError(f"add-on {p}: {exc}") from None
+
+    def fn(obs, action, next_obs, info, features):
+        return expr({"obs": obs, "action": action, "next_obs": next_obs, "info": info, **features})
+
+    return AddOn(
+        name=str(data.get("name") or p.stem),
+        path=p,
+        kind="yaml",
+        task=task.name if task else None,
+        description=str(data.get("description") or ""),
+        _fn=fn,
+        expression=expr.source,
+    )
+
+
+def _load_python(p: Path, task: Task | None) -> AddOn:
+    spec = importlib.util.spec_from_file_location(f"rq_addon_{p.stem}", p)
+    if spec is None or spec.loader is None:
+        raise AddonError(f"cannot load Python add-on {p}")
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)  # runs user code by design (see the README)
+    except Exception as exc:  # noqa: BLE001
+        raise AddonError(f"importing add-on {p} failed: {type(exc).__name__}: {exc}") from None
+    func = getattr(module, "addon_reward", None)
+    if not callable(func):
+        raise AddonError(f"add-on {p} must define addon_reward(obs, action, next_obs, info) -> float")
+    task = _check_task(p, getattr(module, "TASK", None), task)
+
+    def fn(obs, action, next_obs, info, features):
+        try:
+            return func(obs, action, next_obs, {**info, **features})
+        except RQError:
+            raise
+        except Exception as exc:  # noqa: BLE001
+            raise AddonError(f"add-on {p} raised {type(exc).__name__}: {exc}") from None
+
+    return AddOn(
+        name=str(getattr(module, "NAME", p.stem)),
+        path=p,
+        kind="python",
+        task=task.name if task else None,
+        description=str(getattr(module, "DESCRIPTION", (module.__doc__ or "").strip().splitlines()[0] if module.__doc__ else "")),
+        _fn=fn,
+    )
+
+
+def check_addon(path: str | Path, task: Task | str | None = None, steps: int = 200, seed: int = 0) -> dict:
+    """Load an add-on and run it on a short random rollout; per-step min/mean/max of each channel."""
+    from rqcli.channels import make_env
+
+    if steps < 1:
+        raise AddonError("--steps must be at least 1")
+    addon = load_addon(path, task)
+    task_obj = get_task(task) if isinstance(task, str) else task
+    if task_obj is None:
+        if addon.task is None:
+            raise AddonError(f"add-on {addon.path} names no task; pass --task")
+        task_obj = get_task(addon.task)
+    env = make_env(task_obj, addon, channel="total", monitor=False)
+    env.action_space.seed(seed)
+    values: dict[str, list[float]] = {"addon": [], "basic": [], "total": []}
+    episodes = 0
+    env.reset(seed=seed)
+    try:
+        for _ in range(steps):
+            _, _, term, trunc, info = env.step(env.action_space.sample())
+            for k in values:
+                values[k].append(info["rq"][k])
+            if term or trunc:
+                episodes += 1
+                env.reset()
+    finally:
+        env.close()
+    stats = {
+        k: {"min": float(np.min(v)), "mean": float(np.mean(v)), "max": float(np.max(v))}
+        for k, v in values.items()
+    }
+    return {
+        "addon": addon.name,
+        "file": str(addon.path),
+        "kind": addon.kind,
+        "definition": addon.describe(),
+        "task": task_obj.name,
+        "steps": steps,
+        "episodes_finished": episodes,
+        "per_step": stats,
+        "errors": [],
+    }
