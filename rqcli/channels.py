@@ -20,23 +20,30 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from rqcli.addons import AddOn
+from rqcli.addons import AddOn, load_addon
 from rqcli.errors import RQError
-from rqcli.tasks import Task
+from rqcli.tasks import Task, get_task
 
 CHANNELS = ("basic", "addon", "total")
 
 
-class RewardChannels(gym.Wrapper):
+class RewardChannels(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def __init__(
         self,
         env: gym.Env,
-        task: Task,
-        addon: AddOn | None = None,
+        task: Task | str,
+        addon: AddOn | str | None = None,
         channel: str = "basic",
         omega: float = 1.0,
     ):
-        super().__init__(env)
+        # Task and add-on may be given by name / path, so gymnasium can re-create the wrapper
+        # from its spec (the env checker does).
+        task = get_task(task) if isinstance(task, str) else task
+        addon = load_addon(addon, task) if isinstance(addon, str) else addon
+        gym.utils.RecordConstructorArgs.__init__(
+            self, task=task.name, addon=str(addon.path) if addon else None, channel=channel, omega=omega
+        )
+        gym.Wrapper.__init__(self, env)
         if channel not in CHANNELS:
             raise RQError(f"unknown reward channel '{channel}'; choose one of {', '.join(CHANNELS)}")
         if channel in ("addon", "total") and addon is None:

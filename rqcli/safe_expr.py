@@ -124,6 +124,7 @@ class SafeExpression:
     def __call__(self, variables: Mapping[str, Any]) -> Any:
         self._evaluator.names = {**CONSTANTS, **variables}
         try:
-            return self._evaluator.eval(self.source, previously_parsed=self._tree)
+            with np.errstate(all="ignore"):  # a NaN/inf result is reported by the caller
+                return self._evaluator.eval(self.source, previously_parsed=self._tree)
         except Exception as exc:  # noqa: BLE001 - any failure of user code is a user error
             raise ExpressionError(f"evaluating '{self.source}' failed: {type(exc).__name__}: {exc}") from None
