@@ -1,0 +1,170 @@
+"""Prior log-probabilities: a frozen, batched, no-grad ``log pi(a|s)`` of a loaded zip.
+
+One interface for every kind of prior (method.md, "Where log pi comes from"):
+
+- ``soft-dqn``: ``log pi = log_softmax(Q / alpha)``, alpha stored in the zip;
+- plain ``dqn``: the same Boltzmann form at a user-chosen ``temperature`` (required);
+- ``ppo`` / ``a2c`` (and BC / GAIL priors saved as those): the policy's own distribution;
+- ``sac``: the tanh-squashed Gaussian; arbitrary actions go through the inverse tanh,
+  clipped just inside the bounds, so +-1 gives finite values;
+- ``td3`` / ``ddpg``: only with an explicit ``std``: N(mu(s), std^2) in normalized units.
+
+Observations are tensors or arrays shaped like the observation space with a batch axis.
+Continuous actions are in SB3's normalized units ([-1, 1], what off-policy algorithms store
+in their replay buffer); priors that act in env units (PPO/A2C Gaussians) are converted.
+VecNormalize statistics saved next to the zip (``vecnormalize.pkl``) are applied.
+"""
+
+from __future__ import annotations
+
+import io
+import pickle
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from rqcli.errors import RQError
+
+LOG_PROB_EPS = 1e-6
+
+
+class PriorPolicy:
+    """``log pi`` of a frozen SB3 model. Discrete: ``log_prob_all``; both: ``log_prob``."""
+
+    def __init__(self, model, algo: str, temperature: float | None = None, std: float | None = None,
+                 obs_rms=None, clip_obs: float = 10.0, source: str = ""):
+        self.model, self.algo, self.source = model, algo, source
+        self.action_space = model.action_space
+        self.observation_space = model.observation_space
+        self.discrete = isinstance(self.action_space, gym.spaces.Discrete)
+        self.obs_rms, self.clip_obs = obs_rms, clip_obs
+        self.device = model.device
+        model.policy.set_training_mode(False)
+        for p in model.policy.parameters():
+            p.requires_grad_(False)
+        if algo in ("soft-dqn", "dqn"):
+            alpha = getattr(model, "alpha", None) if algo == "soft-dqn" else None
+            self.temperature = float(temperature if temperature is not None else (alpha if alpha is not None else -1))
+            if self.temperature <= 0:
+                raise RQError(
+                    "a plain DQN prior has no policy distribution; give --prior-temperature T "
+                    "(log pi = log_softmax(Q / T)); the soft-DQN priors of `rq train-prior` store theirs"
+                )
+        elif algo in ("td3", "ddpg"):
+            if std is None or std <= 0:
+                raise RQError(
+                    f"a {algo.upper()} prior is deterministic and has no log pi; give --prior-std S to use "
+                    "a Gaussian N(mu(s), S^2) around its action (in [-1, 1] action units)"
+                )
+        elif algo not in ("ppo", "a2c", "sac", "residual-sac"):
+            raise RQError(f"cannot get log-probabilities from a '{algo}' model")
+        self.std = std
+        if not self.discrete:
+            low, high = self.action_space.low, self.action_space.high
+            self._low = th.as_tensor(low, dtype=th.float32, device=self.device)
+            self._high = th.as_tensor(high, dtype=th.float32, device=self.device)
+
+    # ---- observations --------------------------------------------------------------------
+    def _obs(self, obs) -> th.Tensor:
+        if isinstance(obs, th.Tensor):
+            t = obs.to(self.device)
+        else:
+            arr = np.asarray(obs)
+            t = th.as_tensor(arr, device=self.device)
+        if t.dtype != th.float32:
+            t = t.float()
+        if self.obs_rms is not None:
+            mean = th.as_tensor(self.obs_rms.mean, dtype=th.float32, device=self.device)
+            var = th.as_tensor(self.obs_rms.var, dtype=th.float32, device=self.device)
+            t = th.clamp((t - mean) / th.sqrt(var + 1e-8), -self.clip_obs, self.clip_obs)
+        return t
+
+    # ---- discrete ------------------------------------------------------------------------
+    @th.no_grad()
+    def log_prob_all(self, obs) -> th.Tensor:
+        """(B, n_actions) log pi(.|s) for a discrete action space."""
+        if not self.discrete:
+            raise RQError("log_prob_all needs a discrete action space")
+        t = self._obs(obs)
+        if self.algo in ("soft-dqn", "dqn"):
+            q = self.model.q_net(t)
+            # log pi = log_softmax(Q / alpha)
+            return th.log_softmax(q / self.temperature, dim=1)
+        dist = self.model.policy.get_distribution(t)
+        return th.log_softmax(dist.distribution.logits, dim=1)
+
+    # ---- any -----------------------------------------------------------------------------
+    def log_prob(self, obs, actions, differentiable: bool = False) -> th.Tensor:
+        """(B,) log pi(a|s); continuous actions in normalized [-1, 1] units.
+
+        ``differentiable=True`` keeps the graph w.r.t. ``actions`` (the residual SAC actor loss
+        needs d log pi / d a); the prior's own parameters stay frozen either way.
+        """
+        if differentiable:
+            return self._log_prob(obs, actions)
+        with th.no_grad():
+            return self._log_prob(obs, actions)
+
+    def _log_prob(self, obs, actions) -> th.Tensor:
+        t = self._obs(obs)
+        a = actions if isinstance(actions, th.Tensor) else th.as_tensor(np.asarray(actions), device=self.device)
+        if self.discrete:
+            return self.log_prob_all(t).gather(1, a.long().reshape(-1, 1)).squeeze(1)
+        a = a.float().reshape(len(t), -1)
+        if self.algo in ("sac", "residual-sac"):
+            actor = self.model.policy.actor
+            mean, log_std, kwargs = actor.get_action_dist_params(t)
+            dist = actor.action_dist.proba_distribution(mean, log_std, **kwargs)
+            # inverse tanh with clipping: +-1 stays finite
+            a = th.clamp(a, -1 + LOG_PROB_EPS, 1 - LOG_PROB_EPS)
+            return dist.log_prob(a)
+        if self.algo in ("td3", "ddpg"):
+            mu = self.model.policy.actor(t)
+            var = self.std**2
+            return (-0.5 * ((a - mu) ** 2) / var - 0.5 * np.log(2 * np.pi * var)).sum(dim=1)
+        # PPO / A2C Gaussian in env units: unscale from [-1, 1]
+        env_a = self._low + 0.5 * (a + 1.0) * (self._high - self._low)
+        dist = self.model.policy.get_distribution(t)
+        return dist.log_prob(env_a)
+
+    @th.no_grad()
+    def predict(self, obs, deterministic: bool = True):
+        return self.model.predict(np.asarray(obs), deterministic=deterministic)
+
+    def describe(self) -> str:
+        extra = f", temperature {self.temperature}" if self.discrete and self.algo in ("soft-dqn", "dqn") else ""
+        extra += f", std {self.std}" if self.std else ""
+        return f"{self.algo} prior{extra} ({self.source})"
+
+
+def _load_vecnormalize(path: Path):
+    candidate = path.parent / "vecnormalize.pkl"
+    if not candidate.exists():
+        return None, 10.0
+    with candidate.open("rb") as f:
+        vn = pickle.load(f)
+    return getattr(vn, "obs_rms", None) if getattr(vn, "norm_obs", True) else None, float(getattr(vn, "clip_obs", 10.0))
+
+
+def load_prior(path: str | Path, task=None, temperature: float | None = None, std: float | None = None,
+               algo: str | None = None) -> PriorPolicy:
+    """A zip on disk -> PriorPolicy (space-checked against ``task`` when given)."""
+    from rqcli.models import load_model
+
+    path = Path(path)
+    model = load_model(path, task=task, algo=algo)
+    obs_rms, clip = _load_vecnormalize(path)
+    return PriorPolicy(model, model.rq_loaded_algo, temperature=temperature, std=std, obs_rms=obs_rms,
+                       clip_obs=clip, source=str(path))
+
+
+def prior_from_bytes(blob: bytes, algo: str, temperature=None, std=None, obs_space=None, act_space=None,
+                     device: str = "cpu") -> PriorPolicy:
+    """Re-create a prior stored inside a customized zip."""
+    from rqcli.models import algo_classes
+
+    custom = {"observation_space": obs_space, "action_space": act_space} if obs_space is not None else None
+    model = algo_classes()[algo].load(io.BytesIO(blob), device=device, custom_objects=custom)
+    return PriorPolicy(model, algo, temperature=temperature, std=std, source="embedded")
