@@ -1,0 +1,144 @@
+"""Hyperparameters as data (rl_zoo3 style): one YAML per algorithm in ``rqcli/hyperparams/``,
+keyed by task, with a ``default`` entry; overridable by ``--config FILE`` and ``--hp key=value``.
+
+Values follow rl_zoo3's conventions: ``lin_0.001`` is a linear schedule, ``policy_kwargs`` is
+``"dict(net_arch=[64, 64])"`` (parsed safely, never ``eval``), ``noise_type``/``noise_std``
+build the action noise of TD3/DDPG. ``n_timesteps``, ``n_envs``, ``policy`` are run settings.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from rqcli.errors import RQError
+
+HP_DIR = Path(__file__).resolve().parent / "hyperparams"
+RUN_KEYS = {"n_timesteps", "n_envs", "policy", "noise_type", "noise_std", "normalize",
+            "demo_episodes", "eval_episodes", "eval_freq"}
+_ACTIVATIONS = {"nn.ReLU": "ReLU", "nn.Tanh": "Tanh", "nn.ELU": "ELU", "nn.LeakyReLU": "LeakyReLU"}
+
+
+def _read_yaml(path: Path) -> dict:
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except FileNotFoundError:
+        raise RQError(f"config file not found: {path}") from None
+    except yaml.YAMLError as exc:
+        raise RQError(f"malformed YAML in {path}: {exc}") from None
+    if not isinstance(data, dict):
+        raise RQError(f"{path} must be a YAML mapping")
+    return data
+
+
+def task_hyperparams(algo: str, task_name: str) -> dict[str, Any]:
+    path = HP_DIR / f"{algo}.yml"
+    if not path.exists():
+        return {}
+    table = _read_yaml(path)
+    out = dict(table.get("default", {}))
+    if task_name in table:
+        out = dict(table[task_name])  # a task entry is complete (as in rl_zoo3)
+    return out
+
+
+def parse_overrides(pairs: list[str] | None) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for pair in pairs or []:
+        if "=" not in pair:
+            raise RQError(f"--hp expects key=value, got '{pair}'")
+        key, _, raw = pair.partition("=")
+        try:
+            out[key.strip()] = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            out[key.strip()] = raw
+    return out
+
+
+def resolve_hyperparams(algo: str, task_name: str, config_file: str | Path | None = None,
+                        overrides: list[str] | dict | None = None) -> dict[str, Any]:
+    """default/task entry <- config file (flat, or keyed by task) <- --hp overrides."""
+    hp = task_hyperparams(algo, task_name)
+    if config_file:
+        extra = _read_yaml(Path(config_file))
+        extra = extra.get(task_name, extra) if isinstance(extra.get(task_name), dict) else extra
+        hp.update(extra)
+    hp.update(overrides if isinstance(overrides, dict) else parse_overrides(overrides))
+    return hp
+
+
+def _linear(initial: float):
+    def schedule(progress_remaining: float) -> float:
+        return progress_remaining * initial
+
+    return schedule
+
+
+def parse_policy_kwargs(value: Any) -> dict:
+    if value is None or isinstance(value, dict):
+        return dict(value or {})
+    if not isinstance(value, str):
+        raise RQError(f"policy_kwargs must be a mapping or 'dict(...)', got {value!r}")
+    try:
+        node = ast.parse(value.strip(), mode="eval").body
+    except SyntaxError:
+        raise RQError(f"cannot parse policy_kwargs {value!r}") from None
+    if isinstance(node, ast.Dict):
+        return ast.literal_eval(node)
+    if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict" and not node.args):
+        raise RQError(f"policy_kwargs must look like dict(key=value, ...), got {value!r}")
+    out = {}
+    for kw in node.keywords:
+        src = ast.unparse(kw.value)
+        if src in _ACTIVATIONS:
+            import torch.nn as nn
+
+            out[kw.arg] = getattr(nn, _ACTIVATIONS[src])
+        else:
+            try:
+                out[kw.arg] = ast.literal_eval(kw.value)
+            except ValueError:
+                raise RQError(f"policy_kwargs value {src!r} is not a literal") from None
+    return out
+
+
+def algo_kwargs(hp: dict[str, Any], action_dim: int | None = None) -> dict[str, Any]:
+    """Hyperparameters -> keyword arguments for the SB3 class (schedules, noise, policy_kwargs)."""
+    kwargs = {k: v for k, v in hp.items() if k not in RUN_KEYS}
+    for key in ("learning_rate", "clip_range"):
+        v = kwargs.get(key)
+        if isinstance(v, str) and v.startswith("lin_"):
+            kwargs[key] = _linear(float(v[4:]))
+    if "policy_kwargs" in kwargs:
+        kwargs["policy_kwargs"] = parse_policy_kwargs(kwargs["policy_kwargs"])
+    for key in ("buffer_size", "batch_size", "learning_starts", "n_steps", "n_epochs", "target_update_interval",
+                "gradient_steps"):
+        if key in kwargs and isinstance(kwargs[key], float):
+            kwargs[key] = int(kwargs[key])
+    noise = hp.get("noise_type")
+    if noise and action_dim:
+        from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+        std = float(hp.get("noise_std", 0.1)) * np.ones(action_dim)
+        cls = OrnsteinUhlenbeckActionNoise if "ornstein" in noise else NormalActionNoise
+        kwargs["action_noise"] = cls(mean=np.zeros(action_dim), sigma=std)
+    return kwargs
+
+
+def yaml_safe(hp: dict[str, Any]) -> dict[str, Any]:
+    """A copy of resolved hyperparameters that YAML can write (for config.yaml)."""
+    out = {}
+    for k, v in hp.items():
+        if isinstance(v, int | float | str | bool) or v is None:
+            out[k] = v
+        elif isinstance(v, list | tuple):
+            out[k] = list(v)
+        elif isinstance(v, dict):
+            out[k] = yaml_safe(v)
+        else:
+            out[k] = repr(v)
+    return out
