@@ -84,6 +84,98 @@ def addon_check(
     console.print("[green]no errors found[/]")
 
 
+
+def _list_opt(values: list[str] | None) -> list[str]:
+    return list(values or [])
+
+
+@app.command("train-prior")
+def train_prior_cmd(
+    task: Annotated[str, typer.Option("--task", "--env", help="Task name (rq envs) or gymnasium id.")] = "cartpole",
+    algo: Annotated[str, typer.Option(help="soft-dqn, dqn, ppo, a2c, sac, td3 (RL priors).")] = "soft-dqn",
+    method: Annotated[str, typer.Option(help="rl, gail or bc.")] = "rl",
+    expert: Annotated[Path | None, typer.Option(help="Expert zip to imitate (gail/bc).")] = None,
+    demos: Annotated[Path | None, typer.Option(help="Demonstrations made by `rq demos` (gail/bc).")] = None,
+    demo_episodes: Annotated[int | None, typer.Option(help="Expert episodes to roll out (default: appendix Table 3).")] = None,
+    gen_algo: Annotated[str | None, typer.Option(help="GAIL generator with --demos: soft-dqn, sac or ppo.")] = None,
+    timesteps: Annotated[int | None, typer.Option(help="Env steps (default: the task's hyperparameters).")] = None,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    out: Annotated[Path | None, typer.Option(help="Run directory (default runs/<task>/<algo>_<seed>).")] = None,
+    hp: Annotated[list[str] | None, typer.Option("--hp", help="Override a hyperparameter: key=value (repeatable).")] = None,
+    config: Annotated[Path | None, typer.Option(help="YAML file of hyperparameters.")] = None,
+    checkpoint_every: Annotated[int | None, typer.Option(help="Save model + replay buffer every N steps.")] = None,
+    resume: Annotated[Path | None, typer.Option(help="Continue an interrupted run directory.")] = None,
+    eval_episodes: Annotated[int, typer.Option(help="Episodes of the final evaluation in metrics.json.")] = 20,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")] = False,
+) -> None:
+    """Train a prior on the task's basic reward (RL, or GAIL/BC from an expert)."""
+    from rqcli import imitation_priors, training
+
+    progress = not as_json
+    overrides = training_overrides(hp, demo_episodes)
+    if resume is not None:
+        result = training.resume(resume, progress=progress)
+    elif method == "rl":
+        result = training.train_prior(task, algo, timesteps=timesteps, seed=seed, out=out, hp=overrides,
+                                      config_file=config, checkpoint_every=checkpoint_every,
+                                      eval_episodes=eval_episodes, progress=progress)
+    elif method == "gail":
+        result = imitation_priors.train_gail(task, expert=expert, demos=demos, timesteps=timesteps, seed=seed,
+                                             out=out, hp=overrides, config_file=config, gen_algo=gen_algo,
+                                             progress=progress, eval_episodes=eval_episodes)
+    elif method == "bc":
+        result = imitation_priors.train_bc(task, expert=expert, demos=demos, seed=seed, out=out, hp=overrides,
+                                           config_file=config, progress=progress, eval_episodes=eval_episodes)
+    else:
+        raise RQError(f"unknown --method '{method}'; choose rl, gail or bc")
+    _report_run(result, as_json)
+
+
+def training_overrides(hp: list[str] | None, demo_episodes: int | None) -> dict:
+    from rqcli.config import parse_overrides
+
+    overrides = parse_overrides(hp)
+    if demo_episodes is not None:
+        if demo_episodes < 1:
+            raise RQError("--demo-episodes must be at least 1")
+        overrides["demo_episodes"] = demo_episodes
+    return overrides
+
+
+def _report_run(result, as_json: bool) -> None:
+    if as_json:
+        _print_json({"run_dir": str(result.run_dir), "model": str(result.model_path), **result.metrics})
+        return
+    console.print(f"[green]saved[/] {result.model_path}  ({result.wall_time_s:.0f} s)")
+    ev = result.metrics.get("eval")
+    if ev:
+        from rqcli.evaluation import summary_table
+
+        console.print(summary_table(ev))
+
+
+@app.command()
+def demos(
+    expert: Annotated[Path, typer.Argument(help="Expert zip.")],
+    task: Annotated[str, typer.Option("--task", "--env", help="Task name or gymnasium id.")],
+    episodes: Annotated[int, typer.Option(help="Episodes to record.")] = 100,
+    out: Annotated[Path, typer.Option(help="Output (imitation's dataset format, a directory).")] = Path("demos"),
+    seed: Annotated[int, typer.Option(help="Seed of the rollouts.")] = 0,
+    stochastic: Annotated[bool, typer.Option(help="Sample the expert's actions instead of its mode.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """Roll out an expert and save demonstrations in imitation's format."""
+    from rqcli.imitation_priors import collect_demos, demo_stats
+
+    trajs = collect_demos(expert, task, episodes, seed=seed, deterministic=not stochastic, out=out)
+    stats = {"out": str(out), **demo_stats(trajs)}
+    if as_json:
+        _print_json(stats)
+    else:
+        console.print(f"[green]saved[/] {stats['episodes']} episodes, {stats['transitions']} transitions "
+                      f"(mean basic return {stats['mean_return']:.2f}) to {out}")
+
+
 def main() -> None:
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     debug = "--debug" in sys.argv

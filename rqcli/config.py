@@ -68,7 +68,18 @@ def resolve_hyperparams(algo: str, task_name: str, config_file: str | Path | Non
         extra = extra.get(task_name, extra) if isinstance(extra.get(task_name), dict) else extra
         hp.update(extra)
     hp.update(overrides if isinstance(overrides, dict) else parse_overrides(overrides))
-    return hp
+    return {k: _coerce(v) for k, v in hp.items()}
+
+
+def _coerce(value: Any) -> Any:
+    """YAML 1.1 reads ``1.0e5`` as a string; numbers written that way become numbers."""
+    if isinstance(value, str):
+        try:
+            number = float(value)
+        except ValueError:
+            return value
+        return int(number) if number.is_integer() and "." not in value and "e" not in value.lower() else number
+    return value
 
 
 def _linear(initial: float):
