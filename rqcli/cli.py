@@ -176,6 +176,122 @@ def demos(
                       f"(mean basic return {stats['mean_return']:.2f}) to {out}")
 
 
+
+def _number_or_auto(value: str | None, flag: str):
+    if value is None or value == "auto":
+        return value
+    try:
+        return float(value)
+    except ValueError:
+        raise RQError(f"{flag} must be a number or 'auto', got '{value}'") from None
+
+
+@app.command()
+def customize(
+    prior: Annotated[Path, typer.Argument(help="Prior zip (any SB3 algorithm; rq priors carry their temperature).")],
+    addon: Annotated[Path, typer.Option(help="Add-on reward file (.yaml or .py).")],
+    task: Annotated[str | None, typer.Option("--task", "--env", help="Task or gymnasium id (default: the prior's).")] = None,
+    omega_prime: Annotated[str | None, typer.Option(help="Weight of log pi (omega * alpha), a number or 'auto'.")] = None,
+    alpha_hat: Annotated[str | None, typer.Option(help="Temperature of the customized policy ('auto' for SAC).")] = None,
+    timesteps: Annotated[int | None, typer.Option(help="Env steps (default: the prior's budget).")] = None,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    out: Annotated[Path | None, typer.Option(help="Run directory (default runs/<task>/residual-*_<seed>).")] = None,
+    prior_temperature: Annotated[float | None, typer.Option(help="Boltzmann temperature for a plain DQN prior.")] = None,
+    prior_std: Annotated[float | None, typer.Option(help="Gaussian std for a TD3/DDPG prior (in [-1, 1] units).")] = None,
+    warmstart_steps: Annotated[int | None, typer.Option(help="Steps with omega' scaled up (appendix E.2).")] = None,
+    warmstart_scale: Annotated[float | None, typer.Option(help="The warm-start factor on omega'.")] = None,
+    hp: Annotated[list[str] | None, typer.Option("--hp", help="Override a hyperparameter: key=value.")] = None,
+    config: Annotated[Path | None, typer.Option(help="YAML file of hyperparameters.")] = None,
+    checkpoint_every: Annotated[int | None, typer.Option(help="Save model + replay buffer every N steps.")] = None,
+    resume: Annotated[Path | None, typer.Option(help="Continue an interrupted customization run.")] = None,
+    eval_episodes: Annotated[int, typer.Option(help="Episodes of the final evaluation in metrics.json.")] = 20,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")] = False,
+) -> None:
+    """Customize a prior to an add-on reward with residual Q-learning (DQN or SAC)."""
+    from rqcli import customize as lib
+    from rqcli import training
+
+    if resume is not None:
+        _report_run(training.resume(resume, progress=not as_json), as_json)
+        return
+
+    def show_scale(scale) -> None:
+        if as_json:
+            return
+        console.print(
+            f"prior term omega' * gap = {scale.omega_prime:.4g} x {scale.prior_gap:.3g} = "
+            f"{scale.omega_prime * scale.prior_gap:.3g} nats vs add-on range {scale.addon_range:.3g} per step "
+            f"(ratio {scale.ratio:.2g}){' [auto omega]' if scale.auto else ''}"
+        )
+        if scale.dominated:
+            err_console.print(
+                f"[yellow]warning:[/] the prior term dominates the add-on by {scale.ratio:.0f}x: customization "
+                "will barely move the policy; try --omega-prime auto (or smaller)"
+            )
+
+    result = lib.customize(
+        prior, addon, task=task, omega_prime=_number_or_auto(omega_prime, "--omega-prime"),
+        alpha_hat=_number_or_auto(alpha_hat, "--alpha-hat"), timesteps=timesteps, seed=seed, out=out, hp=hp,
+        config_file=config, prior_temperature=prior_temperature, prior_std=prior_std,
+        warmstart_steps=warmstart_steps, warmstart_scale=warmstart_scale, checkpoint_every=checkpoint_every,
+        eval_episodes=eval_episodes, progress=not as_json, on_scale=show_scale,
+    )
+    _report_run(result, as_json)
+
+
+@app.command("eval")
+def eval_cmd(
+    model: Annotated[Path, typer.Argument(help="Any zip rq or SB3 produced.")],
+    task: Annotated[str | None, typer.Option("--task", "--env", help="Task or gymnasium id (default: the run's).")] = None,
+    addon: Annotated[Path | None, typer.Option(help="Add-on reward to score (default: the run's or the task's).")] = None,
+    episodes: Annotated[int, typer.Option(help="Evaluation episodes.")] = 200,
+    seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
+    n_envs: Annotated[int | None, typer.Option(help="Parallel envs (default: auto).")] = None,
+    stochastic: Annotated[bool, typer.Option(help="Sample actions instead of the deterministic policy.")] = False,
+    out: Annotated[Path | None, typer.Option(help="Write metrics.json and episodes.csv here.")] = None,
+    prior_temperature: Annotated[float | None, typer.Option(hidden=True)] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+) -> None:
+    """Evaluate a policy: basic / add-on / total returns, success and the task's metrics."""
+    from rqcli.evaluation import evaluate, summary_table, write_eval_outputs
+
+    task_obj, addon_obj = resolve_eval_target(model, task, addon)
+    if episodes < 1:
+        raise RQError("--episodes must be at least 1")
+    result = evaluate(model, task_obj, addon=addon_obj, episodes=episodes, seed=seed, n_envs=n_envs,
+                      deterministic=not stochastic)
+    if out is not None:
+        write_eval_outputs(result, out)
+    if as_json:
+        _print_json(result["summary"])
+        return
+    console.print(summary_table(result["summary"]))
+    if out is not None:
+        console.print(f"wrote {out}/metrics.json and {out}/episodes.csv")
+
+
+def resolve_eval_target(model: Path, task: str | None, addon: Path | None):
+    """The task and add-on to score a model with: flags, else the run's config, else the task default."""
+    from rqcli.addons import load_addon
+    from rqcli.customize import infer_task
+
+    if not Path(model).exists():
+        raise RQError(f"model file not found: {model}")
+    task_obj = infer_task(Path(model), addon, task)
+    if addon is None:
+        cfg = Path(model).parent / "config.yaml"
+        run_addon = None
+        if cfg.exists():
+            import yaml
+
+            run_addon = (yaml.safe_load(cfg.read_text()) or {}).get("addon")
+        candidate = run_addon or task_obj.default_addon_path
+        addon_obj = load_addon(candidate, task_obj) if candidate else None
+    else:
+        addon_obj = load_addon(addon, task_obj)
+    return task_obj, addon_obj
+
+
 def main() -> None:
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     debug = "--debug" in sys.argv
