@@ -171,8 +171,19 @@ def customize(
     progress: bool = True,
     command: list[str] | None = None,
     on_scale=None,
+    method: str = "residual",
+    omega: float = 1.0,
 ) -> RunResult:
-    """Customize ``prior`` to ``addon`` by residual Q-learning; returns the run directory."""
+    """Customize ``prior`` to ``addon`` by residual Q-learning; returns the run directory.
+
+    ``method`` selects a baseline of appendix F instead (``greedy``, ``kl-reward``,
+    ``likelihood-reward``) or ``full`` (RL from scratch on ``omega * r + r_R``), all with the
+    same hyperparameters and budget, for ``rq compare``.
+    """
+    from rqcli.baselines import METHOD_ALGOS
+
+    if method not in METHOD_ALGOS:
+        raise RQError(f"unknown method '{method}'; choose one of {', '.join(METHOD_ALGOS)}")
     prior_path = Path(prior)
     if not prior_path.exists():
         raise RQError(f"prior not found: {prior}")
@@ -181,7 +192,8 @@ def customize(
     addon_obj = load_addon(addon, task)
     prior_obj = load_prior(prior_path, task, temperature=prior_temperature, std=prior_std)
     discrete = prior_obj.discrete
-    algo = "residual-dqn" if discrete else "residual-sac"
+    algo = METHOD_ALGOS[method][0 if discrete else 1]
+    channel = "total" if method == "full" else "addon"
     family = "soft-dqn" if discrete else "sac"
 
     # hyperparameters: the prior's own (same family) or the task's entry for the family, then Table 4
@@ -223,8 +235,8 @@ def customize(
     if out and (run_dir / "model.zip").exists():
         raise RQError(f"{run_dir} already holds a model.zip; choose another --out or use --resume {run_dir}")
     config = {
-        "kind": "customized", "method": "residual", "task": task.name, "env_id": task.env_id, "algo": algo,
-        "seed": seed, "timesteps": total, "channel": "addon",
+        "kind": "customized", "method": method, "task": task.name, "env_id": task.env_id, "algo": algo,
+        "seed": seed, "timesteps": total, "channel": channel, "omega": omega if method == "full" else None,
         "prior": str(prior_path), "prior_sha256": file_hash(prior_path), "prior_algo": prior_obj.algo,
         "prior_temperature": getattr(prior_obj, "temperature", None) if discrete else None,
         "prior_std": prior_std, "addon": str(addon_obj.path), "addon_definition": addon_obj.describe(),
@@ -232,9 +244,9 @@ def customize(
         "hyperparams": yaml_safe(hp_all), "prior_scale": scale.as_dict(), "checkpoint_every": checkpoint_every,
     }
     write_run_files(run_dir, config, command)
-    model = build_residual(algo, task, addon_obj, prior_obj, hp_all, seed, run_dir)
+    model = build_model(algo, task, addon_obj, prior_obj, hp_all, seed, run_dir, channel=channel, omega=omega)
     result = _learn(model, run_dir, task, total, seed, algo, progress, checkpoint_every, eval_episodes,
-                    reset=True, curve=None, addon=addon_obj, channel="addon", best_model=False)
+                    reset=True, curve=None, addon=addon_obj, channel=channel, best_model=False)
     result.metrics["prior_scale"] = scale.as_dict()
     from rqcli.runs import write_metrics
 
@@ -242,27 +254,39 @@ def customize(
     return result
 
 
-def build_residual(algo: str, task: Task, addon: AddOn, prior: PriorPolicy, hp: dict, seed: int,
-                   run_dir: Path | None):
+def build_model(algo: str, task: Task, addon: AddOn, prior: PriorPolicy, hp: dict, seed: int,
+                run_dir: Path | None, channel: str = "addon", omega: float = 1.0):
+    """The SB3 model of a customization method: residual, a baseline, or ``full`` (no prior)."""
+    from stable_baselines3 import SAC
+
     from rqcli.algos.residual_dqn import ResidualSoftDQN
     from rqcli.algos.residual_sac import ResidualSAC
+    from rqcli.algos.soft_dqn import SoftDQN
+    from rqcli.baselines import BASELINE_CLASSES
 
     n_envs = int(hp.get("n_envs", 1))
-    env = make_vec_env(task, addon, channel="addon", n_envs=n_envs, seed=seed, subprocess=task.family == "highway")
+    env = make_vec_env(task, addon, channel=channel, n_envs=n_envs, seed=seed, omega=omega,
+                       subprocess=task.family == "highway")
     action_dim = env.action_space.shape[0] if isinstance(env.action_space, gym.spaces.Box) else None
     special = {"omega_prime", "alpha_hat", "warmstart_steps", "warmstart_scale"}
     kwargs = algo_kwargs({k: v for k, v in hp.items() if k not in special}, action_dim)
-    tb = str(run_dir / "tb") if run_dir else None
+    kwargs.update(seed=seed, device="cpu", tensorboard_log=str(run_dir / "tb") if run_dir else None)
     policy = hp.get("policy", "MlpPolicy")
+    w, a_hat = hp["omega_prime"], hp.get("alpha_hat", 1.0)
     try:
         if algo == "residual-dqn":
-            return ResidualSoftDQN(policy, env, prior=prior, omega_prime=hp["omega_prime"],
-                                   alpha_hat=float(hp.get("alpha_hat", 1.0)), seed=seed, device="cpu",
-                                   tensorboard_log=tb, **kwargs)
-        return ResidualSAC(policy, env, prior=prior, omega_prime=hp["omega_prime"],
-                           alpha_hat=hp.get("alpha_hat", "auto"),
-                           warmstart_steps=int(hp.get("warmstart_steps", 0)),
-                           warmstart_scale=float(hp.get("warmstart_scale", 1.0)), seed=seed, device="cpu",
-                           tensorboard_log=tb, **kwargs)
+            return ResidualSoftDQN(policy, env, prior=prior, omega_prime=w, alpha_hat=float(a_hat), **kwargs)
+        if algo == "residual-sac":
+            return ResidualSAC(policy, env, prior=prior, omega_prime=w, alpha_hat=a_hat,
+                               warmstart_steps=int(hp.get("warmstart_steps", 0)),
+                               warmstart_scale=float(hp.get("warmstart_scale", 1.0)), **kwargs)
+        if algo == "soft-dqn":
+            return SoftDQN(policy, env, alpha=float(a_hat), **kwargs)
+        if algo == "sac":
+            return SAC(policy, env, ent_coef=a_hat, **kwargs)
+        cls = BASELINE_CLASSES[algo]
+        if algo.endswith("-dqn"):
+            return cls(policy, env, prior=prior, omega_prime=w, alpha_hat=float(a_hat), **kwargs)
+        return cls(policy, env, prior=prior, omega_prime=w, alpha_hat=a_hat, **kwargs)
     except TypeError as exc:
         raise RQError(f"bad hyperparameter for {algo}: {exc}") from None

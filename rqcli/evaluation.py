@@ -43,7 +43,7 @@ from rqcli.addons import AddOn, load_addon
 from rqcli.channels import make_env
 from rqcli.errors import RQError
 from rqcli.io_utils import atomic_write_json, atomic_write_text
-from rqcli.tasks import TASKS, Task, get_task
+from rqcli.tasks import Task, get_task
 
 __all__ = [
     "PREDICT_BATCH",
@@ -74,18 +74,27 @@ class Policy:
     def __init__(self, model, obs_rms=None, clip_obs: float = 10.0, source: str = ""):
         if not callable(getattr(model, "predict", None)):
             raise RQError(f"{type(model).__name__} has no predict(obs, deterministic=...) method")
-        self.model, self.obs_rms, self.clip_obs, self.source = model, obs_rms, float(clip_obs), source
+        self.model, self.obs_rms, self.clip_obs, self.source = (
+            model,
+            obs_rms,
+            float(clip_obs),
+            source,
+        )
 
     def _normalize(self, obs):
         if self.obs_rms is None:
             return obs
         # same formula as SB3's VecNormalize.normalize_obs
-        return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8), -self.clip_obs, self.clip_obs)
+        return np.clip(
+            (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8),
+            -self.clip_obs,
+            self.clip_obs,
+        )
 
     def act(self, observations: list, deterministic: bool = True) -> list:
         actions: list = []
         for start in range(0, len(observations), PREDICT_BATCH):
-            chunk = observations[start:start + PREDICT_BATCH]
+            chunk = observations[start : start + PREDICT_BATCH]
             padded = chunk + [chunk[0]] * (PREDICT_BATCH - len(chunk))
             batch = self._normalize(_stack(padded))
             out = self.model.predict(batch, deterministic=deterministic)
@@ -140,8 +149,13 @@ class _EnvFactory:
         addon = self.addon
         if addon is None and self.addon_path is not None:
             addon = load_addon(self.addon_path, task)
-        return make_env(task, addon, channel="total" if addon else "basic", monitor=False,
-                        render_mode=self.render_mode)
+        return make_env(
+            task,
+            addon,
+            channel="total" if addon else "basic",
+            monitor=False,
+            render_mode=self.render_mode,
+        )
 
 
 def _reset(env: gym.Env, seed: int):
@@ -213,7 +227,9 @@ class _RemoteSlot:
         try:
             status, payload = self.conn.recv()
         except EOFError:
-            raise RuntimeError(f"env worker process {self.proc.pid} died (exit code {self.proc.exitcode})") from None
+            raise RuntimeError(
+                f"env worker process {self.proc.pid} died (exit code {self.proc.exitcode})"
+            ) from None
         if status == "error":
             exc, tb = payload
             if isinstance(exc, RQError):
@@ -324,7 +340,9 @@ def evaluate(
         raise RQError(f"--episodes must be a positive integer, got {episodes!r}")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise RQError(f"--seed must be a non-negative integer, got {seed!r}")
-    if n_envs is not None and (isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1):
+    if n_envs is not None and (
+        isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1
+    ):
         raise RQError(f"--n-envs must be a positive integer, got {n_envs!r}")
     episodes, seed = int(episodes), int(seed)
     policy = as_policy(model, task_obj)
@@ -362,12 +380,22 @@ def evaluate(
         "n_envs": n_envs,
         "subprocess": use_workers,
     }
-    return {"summary": summarize(records, task_obj), "episodes": records, "settings": settings,
-            "wall_time_s": wall}
+    return {
+        "summary": summarize(records, task_obj),
+        "episodes": records,
+        "settings": settings,
+        "wall_time_s": wall,
+    }
 
 
-def _run(slots: list, policy: Policy, episodes: int, seed: int, deterministic: bool,
-         progress: ProgressFn | None) -> list[dict]:
+def _run(
+    slots: list,
+    policy: Policy,
+    episodes: int,
+    seed: int,
+    deterministic: bool,
+    progress: ProgressFn | None,
+) -> list[dict]:
     records: list[dict | None] = [None] * episodes
     episode_of: dict[int, int] = {}  # slot -> episode index it is running
     obs: dict[int, Any] = {}
@@ -408,9 +436,14 @@ def _run(slots: list, policy: Policy, episodes: int, seed: int, deterministic: b
     return [r for r in records if r is not None]
 
 
-def rollout(policy: Policy, env: gym.Env, seed: int, deterministic: bool = True,
-            max_steps: int | None = None, on_step: Callable[[gym.Env, Any, dict | None], Any] | None = None,
-            ) -> dict | None:
+def rollout(
+    policy: Policy,
+    env: gym.Env,
+    seed: int,
+    deterministic: bool = True,
+    max_steps: int | None = None,
+    on_step: Callable[[gym.Env, Any, dict | None], Any] | None = None,
+) -> dict | None:
     """One episode on ``env`` reset with ``seed`` (same actions as ``evaluate``'s episode).
 
     ``on_step(env, obs, info)`` is called after the reset (``info`` None) and after every step.
@@ -507,5 +540,7 @@ def summary_table(summary: dict[str, Any]):
     for key, value in summary.items():
         if isinstance(value, dict) and "mean" in value:
             mean, std = value["mean"], value["std"]
-            table.add_row(key, "-" if mean is None else f"{mean:.4g}", "-" if std is None else f"{std:.4g}")
+            table.add_row(
+                key, "-" if mean is None else f"{mean:.4g}", "-" if std is None else f"{std:.4g}"
+            )
     return table

@@ -58,13 +58,23 @@ class _FrameWriter:
         self._mp4 = None
         if fmt == ".mp4":
             # H.264 needs even sizes; macro_block_size=2 pads to even instead of 16-multiples
-            self._mp4 = imageio.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264",
-                                           pixelformat="yuv420p", macro_block_size=2, quality=7)
+            self._mp4 = imageio.get_writer(
+                path,
+                format="FFMPEG",
+                mode="I",
+                fps=fps,
+                codec="libx264",
+                pixelformat="yuv420p",
+                macro_block_size=2,
+                quality=7,
+            )
         self.path = path
 
     def add(self, frame) -> None:
         if frame is None:
-            raise RQError("the env returned no frame from render(); it does not support rgb_array rendering")
+            raise RQError(
+                "the env returned no frame from render(); it does not support rgb_array rendering"
+            )
         frame = np.asarray(frame, dtype=np.uint8)
         if self._mp4 is not None:
             self._mp4.append_data(frame)
@@ -80,8 +90,14 @@ class _FrameWriter:
 
         if not self.frames:
             raise RQError("no frames were rendered")
-        iio.imwrite(self.path, np.stack(self.frames), extension=".gif", plugin="pillow",
-                    duration=1000.0 / self.fps, loop=0)
+        iio.imwrite(
+            self.path,
+            np.stack(self.frames),
+            extension=".gif",
+            plugin="pillow",
+            duration=1000.0 / self.fps,
+            loop=0,
+        )
 
     def abort(self) -> None:
         if self._mp4 is not None:
@@ -146,13 +162,22 @@ def render_episodes(
                         # keep step 0 (the reset), every k-th step, and the last step
                         t = step["t"]
                         step["t"] += 1
-                        last = info is not None and bool(info.get("rq_episode")) or (
-                            max_steps is not None and t == max_steps)
+                        last = (
+                            info is not None
+                            and bool(info.get("rq_episode"))
+                            or (max_steps is not None and t == max_steps)
+                        )
                         if t % every == 0 or last:
                             writer.add(e.render())
 
-                    rollout(policy, env, seed + i, deterministic=deterministic, max_steps=max_steps,
-                            on_step=on_step)
+                    rollout(
+                        policy,
+                        env,
+                        seed + i,
+                        deterministic=deterministic,
+                        max_steps=max_steps,
+                        on_step=on_step,
+                    )
                 writer.close()
             except BaseException:
                 writer.abort()

@@ -45,7 +45,9 @@ def _check_mdp(P: np.ndarray, gamma: float) -> tuple[np.ndarray, int, int]:
     return P, P.shape[0], P.shape[1]
 
 
-def _check_array(name: str, x: np.ndarray, shape: tuple[int, int], allow_neg_inf: bool = False) -> np.ndarray:
+def _check_array(
+    name: str, x: np.ndarray, shape: tuple[int, int], allow_neg_inf: bool = False
+) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     if x.shape != shape:
         raise RQError(f"{name} must have shape {shape} (S, A); got {x.shape}")
@@ -168,10 +170,14 @@ def greedy_customized_policy(
     return np.exp(z - logsumexp(z, axis=1)[:, None])
 
 
-def random_mdp(n_states: int, n_actions: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def random_mdp(
+    n_states: int, n_actions: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """A random finite MDP: ``(P, r)``, P (S, A, S) with Dirichlet(1) rows, r (S, A) ~ U[-1, 1]."""
     if int(n_states) < 1 or int(n_actions) < 1:
-        raise RQError(f"need at least one state and one action; got {n_states} states, {n_actions} actions")
+        raise RQError(
+            f"need at least one state and one action; got {n_states} states, {n_actions} actions"
+        )
     P = rng.dirichlet(np.ones(int(n_states)), size=(int(n_states), int(n_actions)))
     r = rng.uniform(-1.0, 1.0, size=(int(n_states), int(n_actions)))
     return P, r

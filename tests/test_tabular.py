@@ -68,12 +68,16 @@ def test_residual_iteration_is_exact(gamma, alpha, alpha_hat, omega):
     assert np.max(np.abs(pi_hat - pi_full)) <= TOL
 
 
-@pytest.mark.parametrize("gamma,alpha,alpha_hat", [(0.5, 1.0, 1.0), (0.9, 0.3, 2.0), (0.95, 2.0, 0.5)])
+@pytest.mark.parametrize(
+    "gamma,alpha,alpha_hat", [(0.5, 1.0, 1.0), (0.9, 0.3, 2.0), (0.95, 2.0, 0.5)]
+)
 def test_zero_addon_reproduces_prior(gamma, alpha, alpha_hat):
     rng = np.random.default_rng(7)
     P, r = random_mdp(20, 4, rng)
     _, _, pi = soft_value_iteration(P, r, gamma, alpha)
-    q_r, pi_hat = residual_soft_value_iteration(P, np.zeros_like(r), np.log(pi), gamma, alpha_hat, alpha_hat)
+    q_r, pi_hat = residual_soft_value_iteration(
+        P, np.zeros_like(r), np.log(pi), gamma, alpha_hat, alpha_hat
+    )
     assert np.max(np.abs(q_r)) <= TOL
     assert np.max(np.abs(pi_hat - pi)) <= TOL
 

@@ -1,0 +1,37 @@
+"""Shared helpers of the benchmark scripts: resumable stages and markdown tables."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+RESULTS = ROOT / "results"
+RUNS = ROOT / "runs"  # git-ignored: models and logs of benchmark runs
+
+
+def stage(name: str, path: Path, fn):
+    """Run ``fn()`` unless ``path`` (its output) exists; a finished stage is never redone."""
+    if Path(path).exists():
+        print(f"[skip] {name}: {path} exists")
+        return None
+    print(f"[run ] {name}")
+    t0 = time.time()
+    out = fn()
+    print(f"[done] {name} in {time.time() - t0:.0f} s")
+    return out
+
+
+def load_json(path: Path, default=None):
+    return json.loads(Path(path).read_text()) if Path(path).exists() else default
+
+
+def fmt(stat: dict | None, digits: int = 2) -> str:
+    if not stat or stat.get("mean") is None:
+        return "-"
+    return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+
+
+def pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.1f}%"

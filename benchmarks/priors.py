@@ -1,0 +1,113 @@
+"""Train the paper's priors at the paper's budgets where this machine allows; evaluate 200 episodes.
+
+    .venv/bin/python benchmarks/priors.py [--only cartpole-soft-dqn,...] [--gail-demo-episodes N]
+
+Stages are resumable: a run directory with a model.zip is not trained again, an evaluation
+with a metrics file is not redone. Writes benchmarks/results/priors.md and priors.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+from common import RESULTS, RUNS, fmt, load_json, pct
+
+from rqcli.evaluation import evaluate
+from rqcli.imitation_priors import train_gail
+from rqcli.io_utils import atomic_write_json, atomic_write_text
+from rqcli.tasks import get_task
+from rqcli.training import train_prior
+
+RL = [  # name, task, algo, timesteps (Table 2)
+    ("cartpole-soft-dqn", "cartpole", "soft-dqn", 100_000),
+    ("mountaincar-sac", "mountaincar", "sac", 100_000),
+]
+GAIL = [  # name, task, expert stage, timesteps
+    ("cartpole-gail", "cartpole", "cartpole-soft-dqn", 100_000),
+    ("mountaincar-gail", "mountaincar", "mountaincar-sac", 100_000),
+]
+TARGETS = {"cartpole-soft-dqn": "success >= 95%", "mountaincar-sac": "success 100%",
+           "cartpole-gail": ">= 90% of expert success", "mountaincar-gail": ">= 90% of expert success"}
+
+
+def model_path(name: str):
+    return RUNS / "priors" / name / "model.zip"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--only", default="")
+    ap.add_argument("--gail-demo-episodes", type=int, default=None,
+                    help="default: appendix Table 3 (CartPole 1000, MountainCar 10000)")
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    only = set(filter(None, args.only.split(",")))
+    results = load_json(RESULTS / "priors.json", {})
+    for name, task, algo, steps in RL:
+        if only and name not in only:
+            continue
+        if not model_path(name).exists():
+            t0 = time.time()
+            r = train_prior(task, algo, timesteps=steps, seed=args.seed, out=model_path(name).parent, eval_episodes=0,
+                            progress=False, command=["benchmarks/priors.py", name])
+            results.setdefault(name, {})["train_wall_time_s"] = round(time.time() - t0, 1)
+            results[name]["timesteps"] = int(r.metrics["timesteps"])
+        _evaluate(results, name, task, args)
+    for name, task, expert, steps in GAIL:
+        if only and name not in only:
+            continue
+        if not model_path(expert).exists():
+            print(f"[skip] {name}: expert {expert} not trained yet")
+            continue
+        if not model_path(name).exists():
+            t0 = time.time()
+            hp = {"demo_episodes": args.gail_demo_episodes} if args.gail_demo_episodes else None
+            r = train_gail(task, expert=model_path(expert), timesteps=steps, seed=args.seed,
+                           out=model_path(name).parent, hp=hp, eval_episodes=0, progress=False,
+                           command=["benchmarks/priors.py", name])
+            results.setdefault(name, {})["train_wall_time_s"] = round(time.time() - t0, 1)
+            results[name]["timesteps"] = int(r.metrics["timesteps"])
+            results[name]["demo_stats"] = r.metrics["demo_stats"]
+        _evaluate(results, name, task, args)
+    atomic_write_json(RESULTS / "priors.json", results)
+    write_markdown(results)
+
+
+def _evaluate(results, name, task, args) -> None:
+    entry = results.setdefault(name, {})
+    if "eval" in entry and entry["eval"]["episodes"] == args.episodes:
+        return
+    t = get_task(task)
+    res = evaluate(model_path(name), t, addon=None, episodes=args.episodes, seed=1_000_000)
+    entry["eval"] = res["summary"]
+    atomic_write_json(RESULTS / "priors.json", results)
+
+
+def write_markdown(results) -> None:
+    lines = ["# Priors (issue 3)", "",
+             "Trained by `benchmarks/priors.py` on this 2-core CPU machine; evaluated on the **basic** reward over "
+             "200 deterministic episodes (seeds 1000000 + i).", "",
+             "| prior | steps | success | basic return | metric | train wall time | target |", "|---|---|---|---|---|---|---|"]
+    for name, entry in results.items():
+        ev = entry.get("eval")
+        if not ev:
+            continue
+        metric = "abs_x" if "abs_x" in ev else "n_neg" if "n_neg" in ev else None
+        mtxt = f"{metric} {fmt(ev.get(metric), 3)}" if metric else "-"
+        lines.append(f"| {name} | {entry.get('timesteps', '-')} | {pct(ev['success_rate'])} | {fmt(ev['basic_return'])} | "
+                     f"{mtxt} | {entry.get('train_wall_time_s', '-')} s | {TARGETS.get(name, '')} |")
+    for name, entry in results.items():
+        if "demo_stats" in entry:
+            d = entry["demo_stats"]
+            lines.append(f"\n{name}: demonstrations {d['episodes']} episodes / {d['transitions']} transitions "
+                         f"(mean basic return {d['mean_return']:.2f}).")
+    atomic_write_text(RESULTS / "priors.md", "\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
+    json.dumps({})
