@@ -249,7 +249,6 @@ def eval_cmd(
     n_envs: Annotated[int | None, typer.Option(help="Parallel envs (default: auto).")] = None,
     stochastic: Annotated[bool, typer.Option(help="Sample actions instead of the deterministic policy.")] = False,
     out: Annotated[Path | None, typer.Option(help="Write metrics.json and episodes.csv here.")] = None,
-    prior_temperature: Annotated[float | None, typer.Option(hidden=True)] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
 ) -> None:
     """Evaluate a policy: basic / add-on / total returns, success and the task's metrics."""
@@ -292,8 +291,124 @@ def resolve_eval_target(model: Path, task: str | None, addon: Path | None):
     return task_obj, addon_obj
 
 
+
+@app.command()
+def plan(
+    task: Annotated[str, typer.Option("--task", "--env", help="Task (discrete actions).")],
+    prior: Annotated[Path, typer.Option(help="Prior zip giving log pi.")],
+    addon: Annotated[Path | None, typer.Option(help="Add-on reward (default: the task's).")] = None,
+    iterations: Annotated[int, typer.Option(help="Search iterations per decision (paper: 150).")] = 150,
+    horizon: Annotated[int, typer.Option(help="Planning depth H (paper: 6).")] = 6,
+    omega_prime: Annotated[float, typer.Option(help="Weight of log pi (paper: 1).")] = 1.0,
+    alpha_hat: Annotated[float, typer.Option(help="Temperature of the customized policy.")] = 1.0,
+    epsilon: Annotated[float, typer.Option(help="Exploration coefficient (paper: 0.1 RL prior, 1 IL prior).")] = 1.0,
+    gamma: Annotated[float | None, typer.Option(help="Discount (default: the prior's).")] = None,
+    episodes: Annotated[int, typer.Option(help="Episodes to run with the planner in the loop.")] = 10,
+    seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
+    max_steps: Annotated[int | None, typer.Option(help="Cut episodes after N decisions.")] = None,
+    prior_temperature: Annotated[float | None, typer.Option(help="Boltzmann temperature for a plain DQN prior.")] = None,
+    no_prior_in_tree: Annotated[bool, typer.Option(help="Leave log pi out of the tree policy (authors' code).")] = False,
+    out: Annotated[Path | None, typer.Option(help="Write metrics.json and episodes.csv here.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+) -> None:
+    """Zero-shot customization: residual max-entropy MCTS with the simulator as the model."""
+    from rqcli.addons import load_addon
+    from rqcli.evaluation import summarize, summary_table, write_eval_outputs
+    from rqcli.planning import plan_episodes
+    from rqcli.priors import load_prior
+    from rqcli.tasks import get_task
+
+    if iterations < 1 or horizon < 1:
+        raise RQError("--iterations and --horizon must be at least 1")
+    if episodes < 1:
+        raise RQError("--episodes must be at least 1")
+    task_obj = get_task(task)
+    import gymnasium as gym
+
+    if not isinstance(task_obj.spaces()[1], gym.spaces.Discrete):
+        raise RQError(f"rq plan needs discrete actions; task '{task_obj.name}' is continuous: use "
+                      f"`rq customize PRIOR.zip --addon FILE --task {task_obj.name}` (residual SAC) instead")
+    addon_obj = load_addon(addon or task_obj.default_addon_path, task_obj) if (addon or task_obj.default_addon) else None
+    if addon_obj is None:
+        raise RQError("rq plan needs an add-on reward: --addon FILE")
+    prior_obj = load_prior(prior, task_obj, temperature=prior_temperature)
+    from rich.progress import Progress
+
+    total = episodes * (max_steps or task_obj.max_episode_steps)
+    with Progress(console=err_console, disable=as_json) as bar:
+        tid = bar.add_task(f"planning {task_obj.name} ({iterations} it x H{horizon})", total=total)
+        records = plan_episodes(task_obj, prior_obj, addon_obj, episodes, seed, iterations=iterations,
+                                horizon=horizon, omega_prime=omega_prime, alpha_hat=alpha_hat, epsilon=epsilon,
+                                gamma=gamma, max_steps=max_steps, tree_policy_uses_prior=not no_prior_in_tree,
+                                progress=lambda i, step: bar.update(
+                                    tid, completed=i * (max_steps or task_obj.max_episode_steps) + step))
+    summary = summarize(records, task_obj)
+    for key in ("decisions_per_second", "env_steps_per_decision", "outside_env_share"):
+        vals = [r[key] for r in records if r.get(key) is not None]
+        summary[key] = float(sum(vals) / len(vals)) if vals else None
+    summary["planner"] = {"iterations": iterations, "horizon": horizon, "omega_prime": omega_prime,
+                          "alpha_hat": alpha_hat, "epsilon": epsilon, "tree_policy_uses_prior": not no_prior_in_tree}
+    if out is not None:
+        write_eval_outputs({"summary": summary, "episodes": records}, out)
+    if as_json:
+        _print_json(summary)
+        return
+    console.print(summary_table(summary))
+    console.print(f"{summary['decisions_per_second']:.3g} decisions/s, {summary['env_steps_per_decision']:.0f} env "
+                  f"steps per decision, {100 * summary['outside_env_share']:.1f}% of planning time outside env steps")
+
+
+@app.command()
+def render(
+    model: Annotated[Path, typer.Argument(help="Model zip.")],
+    task: Annotated[str | None, typer.Option("--task", "--env", help="Task (default: the run's).")] = None,
+    episodes: Annotated[int, typer.Option(help="Episodes to render.")] = 1,
+    seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
+    out: Annotated[Path, typer.Option(help="Output .gif or .mp4.")] = Path("episode.gif"),
+    max_steps: Annotated[int | None, typer.Option(help="Cut each episode after N steps.")] = None,
+    fps: Annotated[int | None, typer.Option(help="Frames per second (default: the env's).")] = None,
+    every: Annotated[int, typer.Option(help="Keep one frame in K.")] = 1,
+    stochastic: Annotated[bool, typer.Option(help="Sample actions.")] = False,
+) -> None:
+    """Render episodes headless to a GIF or MP4."""
+    from rqcli.customize import infer_task
+    from rqcli.render import render_episodes
+
+    task_obj = infer_task(Path(model), None, task)
+    result = render_episodes(model, task_obj, episodes=episodes, seed=seed, out=out, max_steps=max_steps, fps=fps,
+                             every=every, deterministic=not stochastic)
+    console.print(f"wrote {result.path} ({result.frames} frames)")
+
+
+@app.command()
+def trajectories(
+    models: Annotated[list[str], typer.Argument(help="MODEL.zip or LABEL=MODEL.zip, several to overlay.")],
+    task: Annotated[str | None, typer.Option("--task", "--env", help="Task (default: the first run's).")] = None,
+    episodes: Annotated[int, typer.Option(help="Episodes per model.")] = 1,
+    seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
+    out: Annotated[Path, typer.Option(help="Output PNG.")] = Path("trajectories.png"),
+    max_steps: Annotated[int | None, typer.Option(help="Cut each episode after N steps.")] = None,
+) -> None:
+    """Plot trajectories (CartPole x(t), parking paths with bay lines, MuJoCo x-y, ...)."""
+    from rqcli.customize import infer_task
+    from rqcli.plots import trajectory_plot
+
+    labelled = {}
+    for item in models:
+        label, sep, path = item.partition("=")
+        if not sep:
+            label, path = Path(item).parent.name or Path(item).stem, item
+        if not Path(path).exists():
+            raise RQError(f"model file not found: {path}")
+        labelled[label] = path
+    task_obj = infer_task(Path(next(iter(labelled.values()))), None, task)
+    result = trajectory_plot(labelled, task_obj, episodes=episodes, seed=seed, out=out, max_steps=max_steps)
+    console.print(f"wrote {result['path']} ({result['kind']})")
+
+
 def main() -> None:
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo rendering (before mujoco is imported)
     debug = "--debug" in sys.argv
     try:
         app(standalone_mode=False)

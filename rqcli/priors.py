@@ -18,7 +18,9 @@ VecNormalize statistics saved next to the zip (``vecnormalize.pkl``) are applied
 from __future__ import annotations
 
 import io
+import math
 import pickle
+from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
@@ -28,6 +30,25 @@ import torch as th
 from rqcli.errors import RQError
 
 LOG_PROB_EPS = 1e-6
+
+
+@dataclass
+class GaussianParams:
+    """Mean and std of a prior's (possibly tanh-squashed) Gaussian at a batch of states."""
+
+    loc: th.Tensor
+    scale: th.Tensor
+    squashed: bool
+    env_units: bool
+
+    def split(self, n: int) -> tuple[GaussianParams, GaussianParams]:
+        """Rows [:n] and [n:] (one network pass for two batches)."""
+        return (GaussianParams(self.loc[:n], self.scale[:n], self.squashed, self.env_units),
+                GaussianParams(self.loc[n:], self.scale[n:], self.squashed, self.env_units))
+
+
+def _normal_log_density(x: th.Tensor, loc: th.Tensor, scale: th.Tensor) -> th.Tensor:
+    return -0.5 * ((x - loc) / scale).pow(2) - th.log(scale) - 0.5 * math.log(2 * math.pi)
 
 
 class PriorPolicy:
@@ -112,22 +133,40 @@ class PriorPolicy:
         a = actions if isinstance(actions, th.Tensor) else th.as_tensor(np.asarray(actions), device=self.device)
         if self.discrete:
             return self.log_prob_all(t).gather(1, a.long().reshape(-1, 1)).squeeze(1)
-        a = a.float().reshape(len(t), -1)
-        if self.algo in ("sac", "residual-sac"):
-            actor = self.model.policy.actor
-            mean, log_std, kwargs = actor.get_action_dist_params(t)
-            dist = actor.action_dist.proba_distribution(mean, log_std, **kwargs)
-            # inverse tanh with clipping: +-1 stays finite
+        with th.no_grad():
+            params = self.gaussian_params(t)
+        return self.gaussian_log_prob(params, a)
+
+    # ---- continuous: one network pass, then a closed-form log-density ---------------------
+    def gaussian_params(self, obs) -> GaussianParams:
+        """The prior's Gaussian over actions at ``obs`` (no grad): the network part of log pi."""
+        t = self._obs(obs)
+        with th.no_grad():
+            if self.algo in ("sac", "residual-sac"):
+                actor = self.model.policy.actor
+                mean, log_std, kwargs = actor.get_action_dist_params(t)
+                normal = actor.action_dist.proba_distribution(mean, log_std, **kwargs).distribution
+                return GaussianParams(normal.loc, normal.scale, squashed=True, env_units=False)
+            if self.algo in ("td3", "ddpg"):
+                mu = self.model.policy.actor(t)
+                return GaussianParams(mu, th.full_like(mu, float(self.std)), squashed=False, env_units=False)
+            dist = self.model.policy.get_distribution(t)
+            squashed = getattr(dist, "bijector", None) is not None
+            return GaussianParams(dist.distribution.loc, dist.distribution.scale, squashed=squashed,
+                                  env_units=not squashed)
+
+    def gaussian_log_prob(self, params: GaussianParams, actions: th.Tensor) -> th.Tensor:
+        """(B,) log pi(a|s) from :meth:`gaussian_params`; differentiable w.r.t. ``actions``."""
+        a = actions.float().reshape(params.loc.shape)
+        if params.squashed:
+            # tanh-squashed Gaussian: u = atanh(a) with a clipped inside (-1, 1), so +-1 stays finite
             a = th.clamp(a, -1 + LOG_PROB_EPS, 1 - LOG_PROB_EPS)
-            return dist.log_prob(a)
-        if self.algo in ("td3", "ddpg"):
-            mu = self.model.policy.actor(t)
-            var = self.std**2
-            return (-0.5 * ((a - mu) ** 2) / var - 0.5 * np.log(2 * np.pi * var)).sum(dim=1)
-        # PPO / A2C Gaussian in env units: unscale from [-1, 1]
-        env_a = self._low + 0.5 * (a + 1.0) * (self._high - self._low)
-        dist = self.model.policy.get_distribution(t)
-        return dist.log_prob(env_a)
+            u = th.atanh(a)
+            return (_normal_log_density(u, params.loc, params.scale)
+                    - th.log(1 - a.pow(2) + LOG_PROB_EPS)).sum(dim=1)
+        if params.env_units:  # PPO / A2C Gaussians live in env units: unscale from [-1, 1]
+            a = self._low + 0.5 * (a + 1.0) * (self._high - self._low)
+        return _normal_log_density(a, params.loc, params.scale).sum(dim=1)
 
     @th.no_grad()
     def predict(self, obs, deterministic: bool = True):

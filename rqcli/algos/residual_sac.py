@@ -38,6 +38,9 @@ class HookedSAC(SAC):
         min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
         return (ent_coef * log_prob - min_q_pi).mean()
 
+    def prepare_batch(self, replay_data) -> None:
+        """Called once per sampled batch before the target and actor loss (a no-op here)."""
+
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         self.policy.set_training_mode(True)
         optimizers = [self.actor.optimizer, self.critic.optimizer]
@@ -47,6 +50,7 @@ class HookedSAC(SAC):
         ent_coef_losses, ent_coefs, actor_losses, critic_losses = [], [], [], []
         for gradient_step in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            self.prepare_batch(replay_data)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
             if self.use_sde:
                 self.actor.reset_noise()
@@ -111,24 +115,26 @@ class ResidualSAC(PriorCarrier, HookedSAC):
         scale = self.warmstart_scale if self.num_timesteps < self.warmstart_steps else 1.0
         return self.omega_prime * scale
 
-    def _log_pi(self, obs, actions, differentiable=False) -> th.Tensor:
+    def prepare_batch(self, replay_data) -> None:
+        # One prior pass for s and s' of the batch; log pi of any action is then closed-form.
         if self.prior is None:
             raise RQError("this residual model has no prior attached")
-        return self.prior.log_prob(obs, actions, differentiable=differentiable).reshape(-1, 1)
+        obs = th.cat([replay_data.observations, replay_data.next_observations])
+        self._prior_now, self._prior_next = self.prior.gaussian_params(obs).split(len(replay_data.observations))
 
     def td_target(self, replay_data, discounts, ent_coef) -> th.Tensor:
         s_next = replay_data.next_observations
         next_actions, next_log_prob_hat = self.actor.action_log_prob(s_next)
         next_q = th.cat(self.critic_target(s_next, next_actions), dim=1)
         next_q, _ = th.min(next_q, dim=1, keepdim=True)
+        log_pi = self.prior.gaussian_log_prob(self._prior_next, next_actions).reshape(-1, 1)
         # min Q_R_target + omega' log pi(a'|s') - alpha_hat log pi_hat(a'|s')
-        next_v = next_q + self.effective_omega_prime * self._log_pi(s_next, next_actions) \
-            - ent_coef * next_log_prob_hat.reshape(-1, 1)
+        next_v = next_q + self.effective_omega_prime * log_pi - ent_coef * next_log_prob_hat.reshape(-1, 1)
         return replay_data.rewards + (1 - replay_data.dones) * discounts * next_v
 
     def actor_objective(self, observations, actions_pi, log_prob, ent_coef) -> th.Tensor:
         q_pi = th.cat(self.critic(observations, actions_pi), dim=1)
         min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
+        log_pi = self.prior.gaussian_log_prob(self._prior_now, actions_pi).reshape(-1, 1)  # grad w.r.t. a
         # alpha_hat log pi_hat - min Q_R - omega' log pi
-        log_pi = self._log_pi(observations, actions_pi, differentiable=True)
         return (ent_coef * log_prob - min_q_pi - self.effective_omega_prime * log_pi).mean()
