@@ -16,7 +16,7 @@ import argparse
 import statistics
 import time
 
-from common import RESULTS, RUNS, fmt, load_json, pct
+from common import RESULTS, ROOT, RUNS, fmt, load_json, pct
 
 from rqcli.customize import customize
 from rqcli.evaluation import evaluate
@@ -25,11 +25,12 @@ from rqcli.tasks import get_task
 from rqcli.training import train_prior
 
 EVAL_SEED = 1_000_000
+REWARDS = ROOT.parent / "rewards"
 SETS = {  # name: (task, prior stage, addon, metric)
-    "cartpole": ("cartpole", "cartpole-soft-dqn", "rewards/cartpole_center.yaml", "abs_x"),
-    "mountaincar": ("mountaincar", "mountaincar-sac", "rewards/mountaincar_no_negative.py", "n_neg"),
-    "cartpole-gail": ("cartpole", "cartpole-gail", "rewards/cartpole_center.yaml", "abs_x"),
-    "mountaincar-gail": ("mountaincar", "mountaincar-gail", "rewards/mountaincar_no_negative.py", "n_neg"),
+    "cartpole": ("cartpole", "cartpole-soft-dqn", str(REWARDS / "cartpole_center.yaml"), "abs_x"),
+    "mountaincar": ("mountaincar", "mountaincar-sac", str(REWARDS / "mountaincar_no_negative.py"), "n_neg"),
+    "cartpole-gail": ("cartpole", "cartpole-gail", str(REWARDS / "cartpole_center.yaml"), "abs_x"),
+    "mountaincar-gail": ("mountaincar", "mountaincar-gail", str(REWARDS / "mountaincar_no_negative.py"), "n_neg"),
 }
 PPO_OMEGAS = ["1", "auto", "0.1", "0.01"]
 
@@ -73,7 +74,7 @@ def run_set(name: str, seeds, timesteps, episodes, results) -> None:
 def run_ppo_sweep(timesteps, episodes, results) -> None:
     """A plain SB3 PPO CartPole prior (rl_zoo3 hyperparameters, no entropy bonus) customized with
     an add-on asking for a visibly different behaviour: drive the cart to the right, x -> +1."""
-    addon = "rewards/cartpole_right.yaml"
+    addon = str(REWARDS / "cartpole_right.yaml")
     prior_dir = RUNS / "priors" / "cartpole-ppo"
     if not (prior_dir / "model.zip").exists():
         t0 = time.time()

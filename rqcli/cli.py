@@ -406,6 +406,67 @@ def trajectories(
     console.print(f"wrote {result['path']} ({result['kind']})")
 
 
+
+def _seeds(text: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise RQError(f"--seeds expects comma-separated integers like 0,1,2, got '{text}'") from None
+
+
+@app.command("compare")
+def compare_cmd(
+    task: Annotated[str, typer.Option("--task", "--env", help="Task name or gymnasium id.")],
+    prior: Annotated[Path, typer.Option(help="Prior zip.")],
+    addon: Annotated[Path | None, typer.Option(help="Add-on reward (default: the task's).")] = None,
+    methods: Annotated[str, typer.Option(help="Comma-separated: prior,residual,greedy,kl-reward,likelihood-reward,full,mcts.")] = "prior,residual,greedy,kl-reward,likelihood-reward,full",
+    timesteps: Annotated[int | None, typer.Option(help="Env steps per trained method (default: the prior's).")] = None,
+    seeds: Annotated[str, typer.Option(help="Training seeds, comma-separated.")] = "0,1,2",
+    episodes: Annotated[int, typer.Option(help="Evaluation episodes (the same for every method).")] = 200,
+    out: Annotated[Path, typer.Option(help="Output directory (results.md, results.json, plots, runs/).")] = Path("runs/compare"),
+    omega_prime: Annotated[str | None, typer.Option(help="omega' for every method (number or 'auto').")] = None,
+    alpha_hat: Annotated[str | None, typer.Option(help="alpha_hat for every method.")] = None,
+    prior_temperature: Annotated[float | None, typer.Option(help="Boltzmann temperature for a plain DQN prior.")] = None,
+    hp: Annotated[list[str] | None, typer.Option("--hp", help="Override a hyperparameter: key=value.")] = None,
+    mcts_iterations: Annotated[int, typer.Option(help="MCTS iterations per decision.")] = 50,
+    mcts_horizon: Annotated[int, typer.Option(help="MCTS horizon.")] = 6,
+    mcts_episodes: Annotated[int, typer.Option(help="Episodes for mcts (costly).")] = 20,
+    as_json: Annotated[bool, typer.Option("--json", help="Print results.json on stdout.")] = False,
+) -> None:
+    """Prior vs residual vs the baselines of appendix F, same budget, same evaluation episodes."""
+    from rqcli.compare import compare, make_progress
+
+    kw = dict(methods=[m.strip() for m in methods.split(",") if m.strip()], timesteps=timesteps,
+              seeds=_seeds(seeds), episodes=episodes, out=out, hp=hp,
+              omega_prime=_number_or_auto(omega_prime, "--omega-prime"),
+              alpha_hat=_number_or_auto(alpha_hat, "--alpha-hat"), prior_temperature=prior_temperature,
+              mcts_kwargs={"iterations": mcts_iterations, "horizon": mcts_horizon}, mcts_episodes=mcts_episodes)
+    if as_json:
+        _print_json(compare(task, prior, addon, progress=None, **kw))
+        return
+    with make_progress(console=err_console) as bar:
+        res = compare(task, prior, addon, progress=bar, **kw)
+    console.print((Path(out) / "results.md").read_text())
+    console.print(f"wrote {', '.join(str(v) for v in res.get('files', {}).values())}")
+
+
+@app.command()
+def demo(
+    task: Annotated[str, typer.Option("--task", help="Task to run the pipeline on.")] = "cartpole",
+    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("runs/demo"),
+    timesteps: Annotated[int | None, typer.Option(help="Steps for the prior and each customization.")] = None,
+    episodes: Annotated[int, typer.Option(help="Evaluation episodes.")] = 200,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+) -> None:
+    """End to end: train a prior, customize it, train the greedy baseline, evaluate, report."""
+    from rqcli.demo import run_demo
+
+    result = run_demo(task, out=out, timesteps=timesteps, seed=seed, episodes=episodes, progress=True,
+                      console=console)
+    console.print((Path(out) / "compare" / "results.md").read_text())
+    console.print(f"[green]wrote[/] {result['report']} in {result['timings']['total']:.0f} s")
+
+
 def main() -> None:
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo rendering (before mujoco is imported)
