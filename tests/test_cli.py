@@ -1,0 +1,102 @@
+"""End-to-end CLI: the demo pipeline on a tiny budget, plan/render/trajectories, exit codes."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from rqcli.demo import run_demo
+
+
+def _rq(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "rqcli.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def demo_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    result = run_demo("cartpole", out=out, timesteps=400, episodes=3, progress=False, gif_steps=20)
+    return out, result
+
+
+def test_demo_pipeline_writes_a_report(demo_dir):
+    out, result = demo_dir
+    report = (out / "report.md").read_text()
+    assert "Residual-Q" in report and "Greedy" in report and "Prior" in report
+    for name in ("trajectories.png", "customized.gif", "compare/results.json", "compare/curves.png"):
+        assert (out / name).stat().st_size > 0, name
+    results = json.loads((out / "compare" / "results.json").read_text())
+    assert set(results["results"]) == {"prior", "residual", "greedy"}
+    assert results["settings"]["episodes"] == 3
+    assert result["timings"]["total"] > 0
+
+
+def test_demo_resumes_without_retraining(demo_dir):
+    out, _ = demo_dir
+    before = (out / "prior" / "model.zip").stat().st_mtime
+    result = run_demo("cartpole", out=out, timesteps=400, episodes=3, progress=False, gif_steps=20)
+    assert (out / "prior" / "model.zip").stat().st_mtime == before
+    assert "prior" not in result["timings"]
+
+
+def test_eval_json_and_out(demo_dir, tmp_path):
+    out, _ = demo_dir
+    model = out / "compare" / "runs" / "residual_0" / "model.zip"
+    proc = _rq("eval", model, "--episodes", 4, "--json", "--out", tmp_path / "ev")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["episodes"] == 4 and {"basic_return", "addon_return", "abs_x", "success_rate"} <= set(summary)
+    assert json.loads((tmp_path / "ev" / "metrics.json").read_text()) == summary
+    assert len((tmp_path / "ev" / "episodes.csv").read_text().strip().splitlines()) == 5
+
+
+def test_plan_render_trajectories(demo_dir, tmp_path):
+    out, _ = demo_dir
+    prior = out / "prior" / "model.zip"
+    proc = _rq("plan", "--task", "cartpole", "--prior", prior, "--iterations", 4, "--horizon", 2, "--episodes", 2,
+               "--max-steps", 5, "--json")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["episodes"] == 2 and summary["planner"]["iterations"] == 4
+    assert summary["env_steps_per_decision"] > 0
+    gif = tmp_path / "x.gif"
+    assert _rq("render", prior, "--out", gif, "--max-steps", 5).returncode == 0 and gif.stat().st_size > 0
+    png = tmp_path / "t.png"
+    proc = _rq("trajectories", f"prior={prior}", f"custom={out / 'compare/runs/residual_0/model.zip'}",
+               "--out", png, "--max-steps", 20)
+    assert proc.returncode == 0, proc.stderr
+    assert png.stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["plan", "--task", "mountaincar", "--prior", "PRIOR"], "needs discrete actions"),
+        (["plan", "--task", "cartpole", "--prior", "PRIOR", "--iterations", "0"], "at least 1"),
+        (["eval", "PRIOR", "--episodes", "0"], "at least 1"),
+        (["eval", "missing.zip"], "not found"),
+        (["compare", "--task", "cartpole", "--prior", "PRIOR", "--methods", "prior,magic"], "unknown method"),
+        (["compare", "--task", "cartpole", "--prior", "PRIOR", "--seeds", "a,b"], "--seeds"),
+        (["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--omega-prime", "0"], "must be > 0"),
+        (["train-prior", "--task", "nosuch"], "unknown task"),
+        (["demo", "--task", "Pendulum-v1"], "no default add-on"),
+    ],
+)
+def test_bad_input_exits_2(demo_dir, args, message):
+    out, _ = demo_dir
+    prior = str(out / "prior" / "model.zip")
+    proc = _rq(*[prior if a == "PRIOR" else a for a in args])
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_help_lists_every_command():
+    proc = _rq("--help")
+    for cmd in ("envs", "addon", "train-prior", "demos", "customize", "eval", "compare", "plan", "render",
+                "trajectories", "demo"):
+        assert cmd in proc.stdout
+    assert Path("README.md").exists()
