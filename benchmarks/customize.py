@@ -101,7 +101,7 @@ def write_markdown(results: dict) -> None:
              "evaluation episodes (seeds 1000000 + i, identical for every row); mean ± std over episodes for one "
              "seed, and the mean ± std over seeds of the per-seed means in the *seeds* rows. This 2-core CPU "
              "machine; wall times include contention with other jobs.", ""]
-    for name, (task, stage, addon, metric) in SETS.items():
+    for name, (_task, stage, addon, metric) in SETS.items():
         prior = results.get(f"{name}/prior")
         if not prior:
             continue
@@ -120,7 +120,7 @@ def write_markdown(results: dict) -> None:
         if len(seeds) >= 2:
             ss = [results[f"{name}/residual_{s}"]["summary"] for s in seeds]
 
-            def agg(key, sub="mean"):
+            def agg(key, sub="mean", ss=ss):
                 vals = [x[key] if sub is None else x[key][sub] for x in ss]
                 return f"{statistics.mean(vals):.3f} ± {statistics.pstdev(vals):.3f}"
 

@@ -17,8 +17,18 @@ import gymnasium as gym
 from rqcli.channels import make_vec_env
 from rqcli.config import algo_kwargs, resolve_hyperparams, yaml_safe
 from rqcli.errors import RQError
-from rqcli.runs import (ChannelLogger, Checkpointer, RichProgress, new_run_dir, read_config, read_curve,
-                        save_model_atomic, write_curve, write_metrics, write_run_files)
+from rqcli.runs import (
+    ChannelLogger,
+    Checkpointer,
+    RichProgress,
+    new_run_dir,
+    read_config,
+    read_curve,
+    save_model_atomic,
+    write_curve,
+    write_metrics,
+    write_run_files,
+)
 from rqcli.tasks import Task, get_task
 
 RL_ALGOS = ("soft-dqn", "dqn", "ppo", "a2c", "sac", "td3")
