@@ -45,8 +45,16 @@ def evaluated(results: dict, key: str, model, task, addon, episodes: int) -> dic
     t0 = time.time()
     res = evaluate(model, get_task(task), addon=addon, episodes=episodes, seed=EVAL_SEED)
     results[key] = {"summary": res["summary"], "eval_wall_time_s": round(time.time() - t0, 1)}
-    atomic_write_json(RESULTS / "customize.json", results)
+    save(results)
     return results[key]
+
+
+def save(results: dict) -> None:
+    """Merge into the results file (several benchmark processes may write it)."""
+    merged = load_json(RESULTS / "customize.json", {})
+    merged.update(results)
+    results.update(merged)
+    atomic_write_json(RESULTS / "customize.json", merged)
 
 
 def run_set(name: str, seeds, timesteps, episodes, results) -> None:
@@ -170,7 +178,7 @@ def main() -> None:
             run_set(name, seeds, args.timesteps, args.episodes, results)
         else:
             raise SystemExit(f"unknown set {name}")
-        atomic_write_json(RESULTS / "customize.json", results)
+        save(results)
         write_markdown(results)
 
 

@@ -113,6 +113,33 @@ def load_model(path: str | Path, task=None, algo: str | None = None, device: str
     except RQError:
         raise
     except Exception as exc:  # noqa: BLE001
-        raise RQError(f"cannot load {path} as {name}: {type(exc).__name__}: {exc}") from None
+        if task is None:
+            raise RQError(f"cannot load {path} as {name}: {type(exc).__name__}: {exc}") from None
+        try:  # e.g. an optimizer state saved by another torch/SB3: the policy weights are enough
+            model = load_policy_weights(cls, path, task, custom, device)
+        except Exception:  # noqa: BLE001
+            raise RQError(f"cannot load {path} as {name}: {type(exc).__name__}: {exc}") from None
+        model.rq_weights_only = f"{type(exc).__name__}: {exc}"
     model.rq_loaded_algo = name
+    return model
+
+
+def load_policy_weights(cls, path, task, custom: dict, device: str = "cpu"):
+    """Rebuild ``cls`` for the task's spaces and load only the policy's weights from the zip."""
+    import io
+
+    import torch as th
+    from stable_baselines3.common.save_util import json_to_data
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    with zipfile.ZipFile(path) as zf:
+        data = json_to_data(zf.read("data").decode(), custom_objects=custom)
+        weights = th.load(io.BytesIO(zf.read("policy.pth")), map_location=device, weights_only=True)
+    env = DummyVecEnv([task.make])
+    import inspect
+
+    accepted = set(inspect.signature(cls.__init__).parameters)
+    keep = {k: data[k] for k in ("alpha", "alpha_hat", "omega_prime", "use_sde") if k in data and k in accepted}
+    model = cls("MlpPolicy", env, device=device, policy_kwargs=data.get("policy_kwargs") or {}, **keep)
+    model.policy.load_state_dict(weights)
     return model

@@ -14,7 +14,11 @@ import torch as th
 
 from rqcli.tasks import get_task
 
-SMALL_NET = dict(net_arch=[16, 16])
+
+
+def small_net() -> dict:
+    """A fresh policy_kwargs dict (SB3 writes into the dict it is given)."""
+    return dict(net_arch=[16, 16])
 
 
 def cartpole_obs(n: int = 32, seed: int = 0) -> np.ndarray:
@@ -47,7 +51,7 @@ def soft_dqn_model(alpha: float = 0.5, seed: int = 0, sharpen: float = 4.0, env=
     from rqcli.algos.soft_dqn import SoftDQN
 
     env = env if env is not None else get_task("cartpole").make()
-    kw.setdefault("policy_kwargs", SMALL_NET)
+    kw.setdefault("policy_kwargs", small_net())
     kw.setdefault("buffer_size", 1000)
     model = SoftDQN("MlpPolicy", env, alpha=alpha, seed=seed, device="cpu", **kw)
     scale_layer(model.q_net.q_net[-1], sharpen)
@@ -59,7 +63,7 @@ def dqn_model(seed: int = 0, sharpen: float = 4.0, env=None):
     from stable_baselines3 import DQN
 
     env = env if env is not None else get_task("cartpole").make()
-    model = DQN("MlpPolicy", env, seed=seed, device="cpu", policy_kwargs=SMALL_NET, buffer_size=1000)
+    model = DQN("MlpPolicy", env, seed=seed, device="cpu", policy_kwargs=small_net(), buffer_size=1000)
     scale_layer(model.q_net.q_net[-1], sharpen)
     return model
 
@@ -69,7 +73,7 @@ def onpolicy_model(algo: str = "ppo", task: str = "cartpole", seed: int = 0, sha
 
     cls = {"ppo": PPO, "a2c": A2C}[algo]
     env = env if env is not None else get_task(task).make()
-    model = cls("MlpPolicy", env, seed=seed, device="cpu", policy_kwargs=SMALL_NET, n_steps=16)
+    model = cls("MlpPolicy", env, seed=seed, device="cpu", policy_kwargs=small_net(), n_steps=16)
     if sharpen != 1.0:
         scale_layer(model.policy.action_net, sharpen)
     return model
@@ -78,7 +82,7 @@ def onpolicy_model(algo: str = "ppo", task: str = "cartpole", seed: int = 0, sha
 def sac_model(seed: int = 0, task: str = "mountaincar", **kw):
     from stable_baselines3 import SAC
 
-    kw.setdefault("policy_kwargs", SMALL_NET)
+    kw.setdefault("policy_kwargs", small_net())
     kw.setdefault("buffer_size", 1000)
     return SAC("MlpPolicy", get_task(task).make(), seed=seed, device="cpu", **kw)
 
@@ -87,7 +91,7 @@ def td3_model(algo: str = "td3", seed: int = 0, task: str = "mountaincar"):
     from stable_baselines3 import DDPG, TD3
 
     cls = {"td3": TD3, "ddpg": DDPG}[algo]
-    return cls("MlpPolicy", get_task(task).make(), seed=seed, device="cpu", policy_kwargs=SMALL_NET,
+    return cls("MlpPolicy", get_task(task).make(), seed=seed, device="cpu", policy_kwargs=small_net(),
                buffer_size=1000)
 
 

@@ -37,6 +37,15 @@ does); it runs the same search and exists for speed comparisons.
 
 The planning env must be wrapped in :class:`rqcli.channels.RewardChannels` with an add-on:
 r_R of a step is ``info["rq"]["addon"]``.
+
+Cost notes (benchmarks/plan_speed.py measures them). A node's snapshot is used up (restored
+without copies) at its last expansion, since it is never restored again. Rollout steps
+(and the naive planner's replay steps) never use their observation:
+``rollout_observations=False`` steps them with
+:func:`rqcli.planning.simulators.step_unobserved`, which skips building highway-env's
+observation when nothing reads it (checked once per search; an RQError says why when it
+is not safe) and changes nothing else, so the tree is the same. Expansion steps always build
+the observation: the new node's log pi needs it.
 """
 
 from __future__ import annotations
@@ -52,7 +61,12 @@ import gymnasium as gym
 import numpy as np
 
 from rqcli.errors import RQError
-from rqcli.planning.simulators import restore, snapshot
+from rqcli.planning.simulators import (
+    restore,
+    snapshot,
+    step_unobserved,
+    unobserved_steps_problem,
+)
 
 __all__ = [
     "Node",
@@ -176,6 +190,9 @@ class ResidualMENTS:
 
     ``prior`` has ``log_prob_all(obs_batch) -> (B, n_actions)`` (a :class:`rqcli.priors.PriorPolicy`
     or any object with that method). ``rng`` draws tree-policy actions, expansions and rollouts.
+    ``rollout_observations=False`` skips building the observation of rollout (and replay)
+    steps where :func:`rqcli.planning.simulators.step_unobserved` can (highway-env with an
+    add-on that reads neither obs nor next_obs); the search and its result are unchanged.
     """
 
     replay = False  # NaivePlanner: deep-copy the root env and replay the path every iteration
@@ -192,6 +209,7 @@ class ResidualMENTS:
         gamma: float = 0.99,
         tree_policy_uses_prior: bool = True,
         rng: np.random.Generator | int | None = None,
+        rollout_observations: bool = True,
     ):
         if not hasattr(prior, "log_prob_all") or not getattr(prior, "discrete", True):
             raise RQError(
@@ -218,6 +236,7 @@ class ResidualMENTS:
         self.omega_prime, self.alpha_hat = float(omega_prime), float(alpha_hat)
         self.epsilon, self.gamma = float(epsilon), float(gamma)
         self.tree_policy_uses_prior = bool(tree_policy_uses_prior)
+        self.rollout_observations = bool(rollout_observations)
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         self.stats = SearchStats()  # of the last search
         self._root_env: gym.Env | None = None
@@ -269,9 +288,12 @@ class ResidualMENTS:
             node.n[a] += 1
 
     # ---- simulator -----------------------------------------------------------------------
-    def _step(self, env: gym.Env, action: int) -> tuple[Any, float, bool]:
+    def _step(self, env: gym.Env, action: int, observe: bool = True) -> tuple[Any, float, bool]:
         t0 = time.perf_counter()
-        obs, _, terminated, truncated, info = env.step(action)
+        if observe or self.rollout_observations:
+            obs, _, terminated, truncated, info = env.step(action)
+        else:
+            obs, _, terminated, truncated, info = step_unobserved(env, action)
         self.stats.env_step_time += time.perf_counter() - t0
         self.stats.env_steps += 1
         rq = info.get("rq")
@@ -286,27 +308,39 @@ class ResidualMENTS:
         if self.replay:
             env = copy.deepcopy(self._root_env)
             for _, a in path:
-                self._step(env, a)
+                self._step(env, a, observe=False)  # the nodes on the path have their obs
             return env
-        restore(self._root_env, node.state)
+        if node.depth > 0 and not node.untried:
+            # the node's last expansion: its snapshot (taken by the planner) is never needed
+            # again, so it is used up instead of copied
+            restore(self._root_env, node.state, consume=True)
+            node.state = None
+        else:
+            restore(self._root_env, node.state)
         return self._root_env
 
     def _rollout(self, env: gym.Env, steps: int) -> float:
         """Discounted r_R of ``steps`` uniformly random actions (stops at a terminal state)."""
         total, discount = 0.0, 1.0
         for _ in range(steps):
-            _, r, done = self._step(env, int(self.rng.integers(self.n_actions)))
+            _, r, done = self._step(env, int(self.rng.integers(self.n_actions)), observe=False)
             total += discount * r
             discount *= self.gamma
             if done:
                 break
         return total
 
+    def _sample(self, p: np.ndarray) -> int:
+        # what rng.choice(n, p=p) does (same draw, same result) without its argument checks
+        cdf = np.cumsum(p)
+        cdf /= cdf[-1]
+        return int(cdf.searchsorted(self.rng.random(), side="right"))
+
     def _iterate(self, root: Node) -> None:
         node, path = root, []
         # selection: descend through fully expanded nodes with the tree policy
         while not node.terminal and node.depth < self.horizon and not node.untried:
-            a = int(self.rng.choice(self.n_actions, p=self.tree_policy(node)))
+            a = self._sample(self.tree_policy(node))
             path.append((node, a))
             node = node.children[a]
         # expansion + simulation
@@ -334,6 +368,12 @@ class ResidualMENTS:
         """
         self.stats = SearchStats(searches=1)
         t0 = time.perf_counter()
+        if not self.rollout_observations:
+            problem = unobserved_steps_problem(env)
+            if problem is not None:
+                raise RQError(
+                    f"rollout_observations=False cannot skip this env's observations: {problem}"
+                )
         self._root_env = env
         root = Node(_copy_obs(obs), 0, False, self.n_actions)
         if not self.replay:
@@ -379,6 +419,7 @@ def plan_episodes(
     tree_policy_uses_prior: bool = True,
     naive: bool = False,
     max_steps: int | None = None,
+    rollout_observations: bool = True,
 ) -> list[dict]:
     """Run ``episodes`` full episodes, the planner choosing every action.
 
@@ -388,6 +429,7 @@ def plan_episodes(
     training discount (``prior.model.gamma``) when it has one, else 0.99. ``max_steps`` cuts
     episodes short (the record then has the summary at the cut, as if truncated). ``naive``
     uses :class:`NaivePlanner`. ``progress(episode_index, step)`` is called after each real step.
+    ``rollout_observations=False``: see :class:`ResidualMENTS` (same tree, cheaper rollouts).
 
     Each record is ``info["rq_episode"]`` of the episode's last step (basic_return,
     addon_return, total_return, length, success, the task's metrics) plus ``decisions``,
@@ -427,6 +469,7 @@ def plan_episodes(
         epsilon=epsilon,
         gamma=gamma,
         tree_policy_uses_prior=tree_policy_uses_prior,
+        rollout_observations=rollout_observations,
     )
     real = make_env(task, addon, channel="addon", monitor=False)
     sim = make_env(task, addon, channel="addon", monitor=False)

@@ -31,10 +31,25 @@ A snapshot has two parts:
   * and, for all of them, the env's ``np_random`` state.
 
 Anything else raises :class:`RQError`. Nothing here renders.
+
+``restore(env, state, consume=True)`` uses a snapshot up: its objects move into ``env``
+without the copies that keep it restorable (the planner does this at a node's last
+expansion, after which the node's snapshot is never needed again).
+
+Unobserved steps (``step_unobserved``): a step whose observation nobody reads (a planner's
+rollout or replay step) need not build it. For highway-env, where the Kinematics observation
+is ~20-28% of a step, ``step_unobserved`` bypasses ``observation_type.observe()`` for that one
+step and returns ``obs = None``; the dynamics, RNG draws, reward channels and ``info`` are
+those of a normal step. It is only allowed when nothing downstream reads the observation
+(:func:`unobserved_steps_problem`): the task's features must be highway's (they read
+``env.vehicle``) and the add-on a YAML expression that names neither ``obs`` nor
+``next_obs``. Other families step normally (their observations are cheap; CartPole's
+features even read ``next_obs``).
 """
 
 from __future__ import annotations
 
+import ast
 import copy
 from typing import Any
 
@@ -43,7 +58,14 @@ import numpy as np
 
 from rqcli.errors import RQError
 
-__all__ = ["snapshot", "restore", "supports_snapshots", "env_family"]
+__all__ = [
+    "snapshot",
+    "restore",
+    "supports_snapshots",
+    "env_family",
+    "step_unobserved",
+    "unobserved_steps_problem",
+]
 
 _WRAPPER_SKIP = {
     "env",
@@ -123,9 +145,9 @@ def _plain_attributes(obj: Any, skip: set[str]) -> dict[str, Any]:
     return out
 
 
-def _set_attributes(obj: Any, values: dict[str, Any]) -> None:
+def _set_attributes(obj: Any, values: dict[str, Any], consume: bool = False) -> None:
     for key, value in values.items():
-        setattr(obj, key, _plain_copy(value))
+        setattr(obj, key, value if consume else _plain_copy(value))
 
 
 # ---- wrappers ------------------------------------------------------------------------------
@@ -142,7 +164,7 @@ def _wrapper_state(wrapper: gym.Wrapper) -> dict[str, Any]:
 
     if isinstance(wrapper, RewardChannels):
         return {
-            "_obs": copy.deepcopy(wrapper._obs),
+            "_obs": _copy_obs(wrapper._obs),
             "_sums": dict(wrapper._sums),
             "_metric_acc": dict(wrapper._metric_acc),
             "_length": int(wrapper._length),
@@ -156,16 +178,24 @@ def _wrapper_state(wrapper: gym.Wrapper) -> dict[str, Any]:
     return _plain_attributes(wrapper, _WRAPPER_SKIP)
 
 
-def _restore_wrapper(wrapper: gym.Wrapper, state: dict[str, Any]) -> None:
+def _copy_obs(obs: Any) -> Any:
+    return obs.copy() if isinstance(obs, np.ndarray) else copy.deepcopy(obs)
+
+
+def _restore_wrapper(wrapper: gym.Wrapper, state: dict[str, Any], consume: bool) -> None:
     from rqcli.channels import RewardChannels
 
     if isinstance(wrapper, RewardChannels):
-        wrapper._obs = copy.deepcopy(state["_obs"])
-        wrapper._sums = dict(state["_sums"])
-        wrapper._metric_acc = dict(state["_metric_acc"])
+        if consume:
+            wrapper._obs, wrapper._sums = state["_obs"], state["_sums"]
+            wrapper._metric_acc = state["_metric_acc"]
+        else:
+            wrapper._obs = _copy_obs(state["_obs"])
+            wrapper._sums = dict(state["_sums"])
+            wrapper._metric_acc = dict(state["_metric_acc"])
         wrapper._length = state["_length"]
         return
-    _set_attributes(wrapper, state)
+    _set_attributes(wrapper, state, consume)
 
 
 # ---- core envs -----------------------------------------------------------------------------
@@ -204,8 +234,27 @@ def supports_snapshots(env: gym.Env) -> bool:
 
 
 def _rng_state(core: gym.Env) -> Any:
+    # The bit generator's state (plain data, ~2 us) rather than a deep copy of the Generator
+    # (~50 us): restoring it gives the same stream.
     rng = getattr(core, "_np_random", None)
-    return None if rng is None else copy.deepcopy(rng)
+    if rng is None:
+        return None
+    if isinstance(rng, np.random.Generator):
+        return ("bit_generator", type(rng.bit_generator), rng.bit_generator.state)
+    return ("object", copy.deepcopy(rng))
+
+
+def _restore_rng(core: gym.Env, state: Any, consume: bool) -> None:
+    if state[0] == "object":
+        core._np_random = state[1] if consume else copy.deepcopy(state[1])
+        return
+    _, bit_type, bit_state = state
+    rng = getattr(core, "_np_random", None)
+    if not (isinstance(rng, np.random.Generator) and type(rng.bit_generator) is bit_type):
+        # a new Generator: never one shared with another env or with a snapshot
+        rng = np.random.Generator(bit_type())
+        core._np_random = rng
+    rng.bit_generator.state = bit_state  # copies the values in
 
 
 def _highway_static_memo(core) -> dict[int, Any]:
@@ -243,8 +292,8 @@ def _highway_snapshot(core) -> dict[str, Any]:
     }
 
 
-def _highway_restore(core, state: dict[str, Any]) -> None:
-    payload = copy.deepcopy(state["payload"], dict(state["memo"]))
+def _highway_restore(core, state: dict[str, Any], consume: bool) -> None:
+    payload = state["payload"] if consume else copy.deepcopy(state["payload"], dict(state["memo"]))
     core.road = payload["road"]
     core.controlled_vehicles = payload["controlled_vehicles"]
     core._np_random = payload["np_random"]
@@ -289,15 +338,15 @@ def _core_snapshot(core, family: str) -> Any:
     return _plain_attributes(core, _CORE_SKIP)
 
 
-def _core_restore(core, family: str, state: Any) -> None:
+def _core_restore(core, family: str, state: Any, consume: bool) -> None:
     if family == "custom":
         core.rq_restore(state)
     elif family == "highway":
-        _highway_restore(core, state)
+        _highway_restore(core, state, consume)
     elif family == "mujoco":
-        _mujoco_restore(core, state)
+        _mujoco_restore(core, state)  # copies into MjData either way
     else:
-        _set_attributes(core, state)
+        _set_attributes(core, state, consume)
 
 
 # ---- public --------------------------------------------------------------------------------
@@ -322,8 +371,12 @@ def snapshot(env: gym.Env) -> dict[str, Any]:
     }
 
 
-def restore(env: gym.Env, state: dict[str, Any]) -> None:
-    """Put a :func:`snapshot` into ``env`` (the same env or one made the same way)."""
+def restore(env: gym.Env, state: dict[str, Any], consume: bool = False) -> None:
+    """Put a :func:`snapshot` into ``env`` (the same env or one made the same way).
+
+    ``consume=True`` moves the snapshot's objects into ``env`` instead of copying them: faster,
+    but the snapshot is used up and must not be restored again (nor read).
+    """
     chain = _wrapper_chain(env)
     core = env.unwrapped
     if type(core) is not state["core_type"] or [type(w) for w in chain] != state["wrapper_types"]:
@@ -332,7 +385,80 @@ def restore(env: gym.Env, state: dict[str, Any]) -> None:
             f"{type(core).__name__} env with different wrappers; make both envs the same way"
         )
     for wrapper, wrapper_state in zip(chain, state["wrappers"], strict=True):
-        _restore_wrapper(wrapper, wrapper_state)
-    _core_restore(core, state["family"], state["core"])
+        _restore_wrapper(wrapper, wrapper_state, consume)
+    _core_restore(core, state["family"], state["core"], consume)
     if state["rng"] is not None:
-        core._np_random = copy.deepcopy(state["rng"])
+        _restore_rng(core, state["rng"], consume)
+
+
+# ---- unobserved steps ------------------------------------------------------------------------
+def _expression_names(source: str) -> set[str]:
+    return {n.id for n in ast.walk(ast.parse(source, mode="eval")) if isinstance(n, ast.Name)}
+
+
+def unobserved_steps_problem(env: gym.Env) -> str | None:
+    """Why :func:`step_unobserved` may not skip ``env``'s observations, or None when it may.
+
+    Skipping is only done for highway-env (elsewhere observations are cheap and
+    ``step_unobserved`` steps normally, so the answer is None). For highway-env the
+    observation is skipped only when nothing reads it: the reward-channel wrapper's task
+    must compute highway's own features (they read ``env.vehicle``, not observations) and
+    the add-on must be absent or a YAML expression naming neither ``obs`` nor ``next_obs``
+    (a Python add-on may read them, so it is refused).
+    """
+    from rqcli.channels import RewardChannels
+
+    if env_family(env) != "highway":
+        return None
+    channels = [w for w in _wrapper_chain(env) if isinstance(w, RewardChannels)]
+    if not channels:
+        return "no RewardChannels wrapper: the add-on reward cannot be checked"
+    from rqcli.tasks import highway as highway_tasks
+
+    for w in channels:
+        if w.task.features is not highway_tasks._features:
+            return f"task '{w.task.name}' computes its own features, which may read observations"
+        addon = w.addon
+        if addon is None:
+            continue
+        if addon.kind != "yaml" or not addon.expression:
+            return f"add-on '{addon.name}' is Python code, which may read obs / next_obs"
+        used = _expression_names(addon.expression) & {"obs", "next_obs"}
+        if used:
+            return f"add-on '{addon.name}' reads {', '.join(sorted(used))}"
+    return None
+
+
+def _none_observation() -> None:
+    return None
+
+
+def step_unobserved(env: gym.Env, action: Any):
+    """``env.step(action)``, without building the observation where that is costly and safe.
+
+    highway-env: ``observation_type.observe()`` is bypassed for this step and the returned
+    ``obs`` is None (and the reward-channel wrapper keeps None as its last observation); the
+    state, RNG, rewards and info are those of a normal step. Check
+    :func:`unobserved_steps_problem` first (the planner does, once per search). Other
+    families, and a gymnasium env checker that has not yet checked its first steps, step
+    normally.
+    """
+    if env_family(env) != "highway" or not _checkers_done(env):
+        return env.step(action)
+    obs_type = env.unwrapped.observation_type
+    if "observe" in vars(obs_type):
+        return env.step(action)
+    obs_type.observe = _none_observation  # shadows the method for this one step
+    try:
+        return env.step(action)
+    finally:
+        del obs_type.observe
+
+
+def _checkers_done(env: gym.Env) -> bool:
+    for w in _wrapper_chain(env):
+        if isinstance(w, gym.wrappers.PassiveEnvChecker) and not (
+            w.checked_step and getattr(w, "checked_data_reuse", True)
+        ):
+            return False
+    return True
