@@ -78,6 +78,7 @@ METHOD_LABELS = {
     "full": "RL full (r + r_R)", "mcts": "Residual MCTS",
 }
 LOWER_IS_BETTER = frozenset({"abs_x", "n_neg", "violations"})
+NO_BEST = frozenset({"mean_x"})  # descriptive metrics: neither direction is better
 PERCENT_KEYS = frozenset({"success_rate", "no_violation", "right_lane_share"})
 MCTS_DEFAULTS = {"iterations": 50, "horizon": 6, "epsilon": 1.0}
 MCTS_KEYS = frozenset({"iterations", "horizon", "epsilon", "gamma", "max_steps", "tree_policy_uses_prior",
@@ -292,7 +293,7 @@ def _cell(agg: Mapping[str, Any] | None, key: str) -> str:
 def _best(results: Mapping[str, Any], methods: Sequence[str], col: Mapping[str, Any]) -> set[str]:
     vals = {m: results[m]["aggregate"].get(col["key"], {}).get("mean") for m in methods}
     vals = {m: v for m, v in vals.items() if v is not None}
-    if len(vals) < 2:
+    if len(vals) < 2 or col["key"] in NO_BEST:
         return set()
     target = min(vals.values()) if col["lower_is_better"] else max(vals.values())
     best = {m for m, v in vals.items() if math.isclose(v, target, rel_tol=1e-9, abs_tol=1e-12)}

@@ -120,6 +120,10 @@ def load_model(path: str | Path, task=None, algo: str | None = None, device: str
         except Exception:  # noqa: BLE001
             raise RQError(f"cannot load {path} as {name}: {type(exc).__name__}: {exc}") from None
         model.rq_weights_only = f"{type(exc).__name__}: {exc}"
+        from rqcli.algos.prior_carrier import PriorCarrier, attach_embedded_prior
+
+        if isinstance(model, PriorCarrier):
+            attach_embedded_prior(model, path)
     model.rq_loaded_algo = name
     return model
 

@@ -129,13 +129,10 @@ class PriorPolicy:
             return self._log_prob(obs, actions)
 
     def _log_prob(self, obs, actions) -> th.Tensor:
-        t = self._obs(obs)
         a = actions if isinstance(actions, th.Tensor) else th.as_tensor(np.asarray(actions), device=self.device)
-        if self.discrete:
-            return self.log_prob_all(t).gather(1, a.long().reshape(-1, 1)).squeeze(1)
-        with th.no_grad():
-            params = self.gaussian_params(t)
-        return self.gaussian_log_prob(params, a)
+        if self.discrete:  # log_prob_all / gaussian_params normalize the observations themselves
+            return self.log_prob_all(obs).gather(1, a.long().reshape(-1, 1)).squeeze(1)
+        return self.gaussian_log_prob(self.gaussian_params(obs), a)
 
     # ---- continuous: one network pass, then a closed-form log-density ---------------------
     def gaussian_params(self, obs) -> GaussianParams:
@@ -170,7 +167,12 @@ class PriorPolicy:
 
     @th.no_grad()
     def predict(self, obs, deterministic: bool = True):
-        return self.model.predict(np.asarray(obs), deterministic=deterministic)
+        """The prior's own action (on normalized observations when it has VecNormalize stats)."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if self.obs_rms is not None:
+            obs = np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8), -self.clip_obs, self.clip_obs)
+            obs = obs.astype(np.float32)
+        return self.model.predict(obs, deterministic=deterministic)
 
     def describe(self) -> str:
         extra = f", temperature {self.temperature}" if self.discrete and self.algo in ("soft-dqn", "dqn") else ""
@@ -200,10 +202,17 @@ def load_prior(path: str | Path, task=None, temperature: float | None = None, st
 
 
 def prior_from_bytes(blob: bytes, algo: str, temperature=None, std=None, obs_space=None, act_space=None,
-                     device: str = "cpu") -> PriorPolicy:
-    """Re-create a prior stored inside a customized zip."""
+                     device: str = "cpu", obs_norm: dict | None = None) -> PriorPolicy:
+    """Re-create a prior stored inside a customized zip (``obs_norm``: its VecNormalize stats)."""
     from rqcli.models import algo_classes
 
     custom = {"observation_space": obs_space, "action_space": act_space} if obs_space is not None else None
     model = algo_classes()[algo].load(io.BytesIO(blob), device=device, custom_objects=custom)
-    return PriorPolicy(model, algo, temperature=temperature, std=std, source="embedded")
+    obs_rms, clip = None, 10.0
+    if obs_norm:
+        from types import SimpleNamespace
+
+        obs_rms = SimpleNamespace(mean=np.asarray(obs_norm["mean"]), var=np.asarray(obs_norm["var"]))
+        clip = float(obs_norm.get("clip_obs", 10.0))
+    return PriorPolicy(model, algo, temperature=temperature, std=std, obs_rms=obs_rms, clip_obs=clip,
+                       source="embedded")

@@ -183,10 +183,13 @@ class Checkpointer(BaseCallback):
         self._last = self.num_timesteps
 
     def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        # after SB3 stored the rollout's transitions, so the buffer matches num_timesteps
         if self.num_timesteps - self._last >= self.every:
             self._last = self.num_timesteps
             save_checkpoint(self.model, self.dir, self.channel_logger.curve)
-        return True
 
 
 def save_checkpoint(model, ckpt_dir: Path, curve: list[dict]) -> None:

@@ -15,7 +15,6 @@ import torch as th
 from rqcli.tasks import get_task
 
 
-
 def small_net() -> dict:
     """A fresh policy_kwargs dict (SB3 writes into the dict it is given)."""
     return dict(net_arch=[16, 16])

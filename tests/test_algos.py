@@ -9,8 +9,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
-from fixtures import (cartpole_obs, mountaincar_obs, perturb, sac_model, save, scale_layer, small_net,
-                      soft_dqn_model, squashed_gaussian_log_prob)
+from fixtures import (
+    cartpole_obs,
+    mountaincar_obs,
+    perturb,
+    sac_model,
+    save,
+    scale_layer,
+    small_net,
+    soft_dqn_model,
+    squashed_gaussian_log_prob,
+)
 from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
@@ -18,8 +27,15 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from rqcli.algos.prior_carrier import embedded_prior_bytes, read_embedded_prior_meta
 from rqcli.algos.residual_dqn import ResidualSoftDQN
 from rqcli.algos.residual_sac import HookedSAC, ResidualSAC
-from rqcli.baselines import BASELINE_CLASSES, GreedyDQN, GreedySAC, KLRewardDQN, KLRewardSAC
-from rqcli.baselines import LikelihoodRewardDQN, LikelihoodRewardSAC
+from rqcli.baselines import (
+    BASELINE_CLASSES,
+    GreedyDQN,
+    GreedySAC,
+    KLRewardDQN,
+    KLRewardSAC,
+    LikelihoodRewardDQN,
+    LikelihoodRewardSAC,
+)
 from rqcli.errors import RQError
 from rqcli.models import file_hash, load_model
 from rqcli.priors import load_prior
@@ -540,8 +556,6 @@ def test_embedded_td3_prior_keeps_its_std(tmp_path):
     th.testing.assert_close(loaded.prior.log_prob(obs, acts), prior.log_prob(obs, acts))
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: the prior embedded in a customized zip loses the prior's "
-                                       "vecnormalize.pkl statistics (rqcli/algos/prior_carrier.py save/load)")
 def test_embedded_prior_keeps_vecnormalize_statistics(tmp_path):
     from fixtures import onpolicy_model
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -560,3 +574,19 @@ def test_embedded_prior_keeps_vecnormalize_statistics(tmp_path):
     loaded = load_model(tmp_path / "model.zip", CARTPOLE)
     obs = cartpole_obs(64)
     th.testing.assert_close(loaded.prior.log_prob_all(obs), prior.log_prob_all(obs))
+
+
+def test_weights_only_fallback_keeps_the_embedded_prior(tmp_path, dqn_prior, dqn_prior_path):
+    import zipfile
+
+    model = residual_dqn(dqn_prior, omega_prime=0.5, alpha_hat=0.5)
+    model.save(tmp_path / "model.zip")
+    broken = tmp_path / "broken.zip"  # an optimizer state this torch can't read: weights-only fallback
+    with zipfile.ZipFile(tmp_path / "model.zip") as zi, zipfile.ZipFile(broken, "w") as zo:
+        for name in zi.namelist():
+            zo.writestr(name, b"not a torch file" if "optimizer" in name else zi.read(name))
+    loaded = load_model(broken, CARTPOLE)
+    assert getattr(loaded, "rq_weights_only", None)  # the fallback was taken
+    assert loaded.prior is not None and loaded.prior_hash == file_hash(dqn_prior_path)
+    obs = cartpole_obs(32)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])

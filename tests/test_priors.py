@@ -9,8 +9,18 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from fixtures import (cartpole_obs, dqn_model, gaussian_log_prob, mountaincar_obs, onpolicy_model, sac_model,
-                      save, soft_dqn_model, squashed_gaussian_log_prob, td3_model)
+from fixtures import (
+    cartpole_obs,
+    dqn_model,
+    gaussian_log_prob,
+    mountaincar_obs,
+    onpolicy_model,
+    sac_model,
+    save,
+    soft_dqn_model,
+    squashed_gaussian_log_prob,
+    td3_model,
+)
 
 from rqcli.errors import RQError
 from rqcli.models import check_spaces, detect_algo, load_model, read_zip_data
@@ -290,8 +300,6 @@ def test_vecnormalize_statistics_are_applied(tmp_path):
     assert (got - raw).abs().max() > 0.1  # the statistics change the answer
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: PriorPolicy.predict ignores the VecNormalize statistics that "
-                                       "log_prob/log_prob_all apply (rqcli/priors.py, PriorPolicy.predict)")
 def test_predict_applies_vecnormalize_statistics_too(tmp_path):
     _, _, path = _vecnormalized_ppo(tmp_path / "vn")
     prior = load_prior(path, CARTPOLE)
@@ -313,3 +321,37 @@ def test_describe_names_algo_and_temperature(tmp_path):
     text = prior.describe()
     assert "soft-dqn" in text and "0.25" in text and "m.zip" in text
 
+
+
+def _vecnormalized_sac(folder):
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    venv = VecNormalize(DummyVecEnv([MOUNTAINCAR.make]), norm_reward=False)
+    venv.obs_rms.mean = np.array([-0.5, 0.01])
+    venv.obs_rms.var = np.array([0.09, 0.0004])
+    model = sac_model()
+    folder.mkdir(parents=True, exist_ok=True)
+    save(model, folder / "model.zip")
+    venv.save(str(folder / "vecnormalize.pkl"))
+    return model, venv, folder / "model.zip"
+
+
+@pytest.mark.parametrize("kind", ["categorical", "squashed-gaussian"])
+def test_log_prob_applies_vecnormalize_statistics_once(tmp_path, kind):
+    if kind == "categorical":
+        model, venv, path = _vecnormalized_ppo(tmp_path / "vn")
+        task, obs = CARTPOLE, cartpole_obs(64)
+        acts = th.as_tensor(np.arange(64) % 2)
+    else:
+        model, venv, path = _vecnormalized_sac(tmp_path / "vn")
+        task, obs = MOUNTAINCAR, mountaincar_obs(64)
+        acts = th.linspace(-0.9, 0.9, 64).reshape(64, 1)
+    prior = load_prior(path, task)
+    normalized = _t(venv.normalize_obs(obs))
+    with th.no_grad():
+        if kind == "categorical":
+            expected = model.policy.get_distribution(normalized).log_prob(acts)
+        else:
+            mean, log_std, _ = model.actor.get_action_dist_params(normalized)
+            expected = squashed_gaussian_log_prob(acts, mean, log_std)
+    th.testing.assert_close(prior.log_prob(obs, acts), expected, atol=1e-4, rtol=1e-5)

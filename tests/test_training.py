@@ -159,28 +159,56 @@ def test_bad_hyperparameters_are_errors(tmp_path):
                     hp=["policy_kwargs=dict(net_arch=__import__('os'))"])
 
 
-def test_resume_continues_step_count_and_replay_buffer(tmp_path):
-    out = tmp_path / "run"
+def _rows(text):
+    import csv
+    import io
+
+    return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(io.StringIO(text))]
+
+
+def _buffer(path):
+    with open(path, "rb") as f:
+        return pickle.load(f)
+
+
+@pytest.fixture(scope="module")
+def resumed_run(tmp_path_factory):
+    """A 300-step soft-DQN run checkpointed every 100 steps, then resumed for 200 more."""
+    out = tmp_path_factory.mktemp("resume") / "run"
     hp = [SMALL, "learning_starts=50", "train_freq=25", "gradient_steps=2"]
     first = train_prior("cartpole", "soft-dqn", timesteps=300, eval_episodes=0, progress=False, out=out, hp=hp,
                         checkpoint_every=100)
-    assert first.metrics["timesteps"] == 300
     ckpt = out / "checkpoints"
-    state = json.loads((ckpt / "state.json").read_text())
-    assert state["num_timesteps"] == 300
-    with open(ckpt / "replay_buffer.pkl", "rb") as f:
-        assert pickle.load(f).size() == 300
-    curve_before = (out / "learning_curve.csv").read_text().splitlines()
+    before = {"metrics": first.metrics, "state": json.loads((ckpt / "state.json").read_text()),
+              "buffer": _buffer(ckpt / "replay_buffer.pkl"), "curve": (out / "learning_curve.csv").read_text()}
     second = resume(out, progress=False, extra_timesteps=200)
-    assert second.metrics["timesteps"] == 500
-    model = load_model(second.model_path)
-    assert model.num_timesteps == 500
-    # the checkpoint written during the resumed run holds the old 300 transitions plus the new 200
-    assert json.loads((ckpt / "state.json").read_text())["num_timesteps"] == 500
-    with open(ckpt / "replay_buffer.pkl", "rb") as f:
-        assert pickle.load(f).size() == 500
-    curve_after = (out / "learning_curve.csv").read_text().splitlines()
-    assert curve_after[: len(curve_before)] == curve_before and len(curve_after) > len(curve_before)
+    after = {"metrics": second.metrics, "state": json.loads((ckpt / "state.json").read_text()),
+             "buffer": _buffer(ckpt / "replay_buffer.pkl"), "curve": (out / "learning_curve.csv").read_text(),
+             "model": load_model(second.model_path)}
+    return before, after
+
+
+def test_resume_continues_step_count_and_replay_buffer(resumed_run):
+    before, after = resumed_run
+    assert before["metrics"]["timesteps"] == 300 and before["state"]["num_timesteps"] == 300
+    assert after["metrics"]["timesteps"] == 500 and after["model"].num_timesteps == 500
+    assert after["state"]["num_timesteps"] == 500
+    # the replay buffer carried over: the old transitions are still there, the new ones follow
+    n_old = before["buffer"].size()
+    assert n_old >= 299
+    assert after["buffer"].size() >= n_old + 199
+    np.testing.assert_array_equal(after["buffer"].observations[:n_old], before["buffer"].observations[:n_old])
+    np.testing.assert_array_equal(after["buffer"].actions[:n_old], before["buffer"].actions[:n_old])
+    # the learning curve continues too (same rows, as numbers, then new episodes)
+    old_rows, new_rows = _rows(before["curve"]), _rows(after["curve"])
+    assert new_rows[: len(old_rows)] == old_rows and len(new_rows) > len(old_rows)
+    assert new_rows[len(old_rows)]["timesteps"] > 300
+
+
+def test_checkpoint_replay_buffer_matches_its_step_count(resumed_run):
+    before, after = resumed_run
+    assert before["buffer"].size() == before["state"]["num_timesteps"]
+    assert after["buffer"].size() == after["state"]["num_timesteps"]
 
 
 def test_resume_needs_a_checkpoint(tmp_path):

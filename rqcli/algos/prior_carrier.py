@@ -13,6 +13,8 @@ import json
 import zipfile
 from pathlib import Path
 
+import numpy as np
+
 from rqcli.priors import PriorPolicy, prior_from_bytes
 
 
@@ -40,11 +42,15 @@ class PriorCarrier:
         path = Path(path)
         if path.suffix != ".zip":
             path = path.with_suffix(".zip")
+        rms = self.prior.obs_rms
         meta = {
             "algo": self.prior.algo,
             "temperature": getattr(self.prior, "temperature", None),
             "std": self.prior.std,
             "sha256": self.prior_hash,
+            "obs_norm": None if rms is None else {"mean": np.asarray(rms.mean).tolist(),
+                                                  "var": np.asarray(rms.var).tolist(),
+                                                  "clip_obs": self.prior.clip_obs},
         }
         with zipfile.ZipFile(path, "a") as zf:
             zf.writestr("rq_prior.zip", self._prior_blob)
@@ -53,19 +59,25 @@ class PriorCarrier:
     @classmethod
     def load(cls, path, env=None, device="auto", custom_objects=None, **kwargs):
         model = super().load(path, env=env, device=device, custom_objects=custom_objects, **kwargs)
-        model.prior, model._prior_blob = None, None
-        src = path if isinstance(path, str | Path) else None
-        if src is not None:
-            with zipfile.ZipFile(src) as zf:
-                if "rq_prior.zip" in zf.namelist():
-                    blob = zf.read("rq_prior.zip")
-                    meta = json.loads(zf.read("rq_prior.json"))
-                    prior = prior_from_bytes(
-                        blob, meta["algo"], temperature=meta.get("temperature"), std=meta.get("std"),
-                        obs_space=model.observation_space, act_space=model.action_space, device=str(model.device),
-                    )
-                    model.prior, model._prior_blob = prior, blob
+        if isinstance(path, str | Path):
+            attach_embedded_prior(model, path)
         return model
+
+
+def attach_embedded_prior(model, path) -> None:
+    """Restore the prior stored in ``path`` (``rq_prior.zip``) onto a loaded model."""
+    model.prior, model._prior_blob = None, None
+    with zipfile.ZipFile(path) as zf:
+        if "rq_prior.zip" not in zf.namelist():
+            return
+        blob = zf.read("rq_prior.zip")
+        meta = json.loads(zf.read("rq_prior.json"))
+    model.prior = prior_from_bytes(
+        blob, meta["algo"], temperature=meta.get("temperature"), std=meta.get("std"),
+        obs_space=model.observation_space, act_space=model.action_space, device=str(model.device),
+        obs_norm=meta.get("obs_norm"),
+    )
+    model._prior_blob = blob
 
 
 def read_embedded_prior_meta(path) -> dict | None:

@@ -110,6 +110,9 @@ class ResidualSAC(PriorCarrier, HookedSAC):
         if prior is not None:
             self.set_prior(prior)
 
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_prior_now", "_prior_next"]
+
     @property
     def effective_omega_prime(self) -> float:
         scale = self.warmstart_scale if self.num_timesteps < self.warmstart_steps else 1.0

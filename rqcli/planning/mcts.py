@@ -192,7 +192,9 @@ class ResidualMENTS:
     or any object with that method). ``rng`` draws tree-policy actions, expansions and rollouts.
     ``rollout_observations=False`` skips building the observation of rollout (and replay)
     steps where :func:`rqcli.planning.simulators.step_unobserved` can (highway-env with an
-    add-on that reads neither obs nor next_obs); the search and its result are unchanged.
+    add-on that reads neither obs nor next_obs; an RQError otherwise); ``"auto"`` does so
+    only where that is safe and silently builds them elsewhere. The search and its result
+    are the same either way.
     """
 
     replay = False  # NaivePlanner: deep-copy the root env and replay the path every iteration
@@ -209,7 +211,7 @@ class ResidualMENTS:
         gamma: float = 0.99,
         tree_policy_uses_prior: bool = True,
         rng: np.random.Generator | int | None = None,
-        rollout_observations: bool = True,
+        rollout_observations: bool | str = True,
     ):
         if not hasattr(prior, "log_prob_all") or not getattr(prior, "discrete", True):
             raise RQError(
@@ -236,7 +238,14 @@ class ResidualMENTS:
         self.omega_prime, self.alpha_hat = float(omega_prime), float(alpha_hat)
         self.epsilon, self.gamma = float(epsilon), float(gamma)
         self.tree_policy_uses_prior = bool(tree_policy_uses_prior)
-        self.rollout_observations = bool(rollout_observations)
+        if isinstance(rollout_observations, str) and rollout_observations != "auto":
+            raise RQError(
+                f"rollout_observations must be True, False or 'auto'; got {rollout_observations!r}"
+            )
+        if not isinstance(rollout_observations, str):
+            rollout_observations = bool(rollout_observations)
+        self.rollout_observations = rollout_observations
+        self._observe_rollouts = rollout_observations is not False
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         self.stats = SearchStats()  # of the last search
         self._root_env: gym.Env | None = None
@@ -290,7 +299,7 @@ class ResidualMENTS:
     # ---- simulator -----------------------------------------------------------------------
     def _step(self, env: gym.Env, action: int, observe: bool = True) -> tuple[Any, float, bool]:
         t0 = time.perf_counter()
-        if observe or self.rollout_observations:
+        if observe or self._observe_rollouts:
             obs, _, terminated, truncated, info = env.step(action)
         else:
             obs, _, terminated, truncated, info = step_unobserved(env, action)
@@ -368,12 +377,13 @@ class ResidualMENTS:
         """
         self.stats = SearchStats(searches=1)
         t0 = time.perf_counter()
-        if not self.rollout_observations:
+        if self.rollout_observations is not True:
             problem = unobserved_steps_problem(env)
-            if problem is not None:
+            if problem is not None and self.rollout_observations is False:
                 raise RQError(
                     f"rollout_observations=False cannot skip this env's observations: {problem}"
                 )
+            self._observe_rollouts = problem is not None  # "auto": skip them where it is safe
         self._root_env = env
         root = Node(_copy_obs(obs), 0, False, self.n_actions)
         if not self.replay:
@@ -419,7 +429,7 @@ def plan_episodes(
     tree_policy_uses_prior: bool = True,
     naive: bool = False,
     max_steps: int | None = None,
-    rollout_observations: bool = True,
+    rollout_observations: bool | str = True,
 ) -> list[dict]:
     """Run ``episodes`` full episodes, the planner choosing every action.
 
@@ -429,7 +439,8 @@ def plan_episodes(
     training discount (``prior.model.gamma``) when it has one, else 0.99. ``max_steps`` cuts
     episodes short (the record then has the summary at the cut, as if truncated). ``naive``
     uses :class:`NaivePlanner`. ``progress(episode_index, step)`` is called after each real step.
-    ``rollout_observations=False``: see :class:`ResidualMENTS` (same tree, cheaper rollouts).
+    ``rollout_observations`` (True, False or "auto"): see :class:`ResidualMENTS` (the same
+    tree either way; False / "auto" make highway-env rollouts cheaper).
 
     Each record is ``info["rq_episode"]`` of the episode's last step (basic_return,
     addon_return, total_return, length, success, the task's metrics) plus ``decisions``,

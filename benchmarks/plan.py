@@ -1,0 +1,251 @@
+"""Planner quality (issue 6, "Quality"): residual max-entropy MCTS vs the prior alone.
+
+    .venv/bin/python benchmarks/plan.py [--episodes 50] [--iterations 100] [--horizon 6]
+                                        [--max-steps N] [--pilot-steps 100]
+
+CartPole: the soft-DQN prior ``benchmarks/runs/priors/cartpole-soft-dqn/model.zip`` (alpha 1,
+1e5 steps, from benchmarks/priors.py) customized with ``rewards/cartpole_center.yaml``
+(r_R = -|x| / 2.4) by planning (``rqcli.planning.plan_episodes``; omega' = alpha_hat = 1,
+epsilon 1, the prior's gamma 0.99). Episode i is seeded ``SEED + i`` for the planner and
+for the prior alone (``rqcli.evaluation.evaluate``, deterministic), so the comparison is
+paired. Metrics: mean |x| (the add-on's target), success (500 steps without falling), basic
+and add-on returns.
+
+First a speed pilot (one episode cut at ``--pilot-steps`` decisions) prints decisions/s and
+the CPU time the full run would need at these settings. Every finished episode is saved to
+``benchmarks/runs/plan/cartpole_it<I>_h<H>[_cut<M>].json`` at once, so a rerun resumes.
+``--max-steps`` cuts episodes (the prior is then run with the same cut).
+
+Highway: only run when ``benchmarks/runs/priors/highway-fast-soft-dqn/model.zip`` exists;
+otherwise plan.md says why not. Writes ``benchmarks/results/plan.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+import torch
+from common import RESULTS, ROOT, RUNS, load_json
+
+from rqcli.addons import load_addon
+from rqcli.channels import make_env
+from rqcli.evaluation import evaluate, summarize
+from rqcli.io_utils import atomic_write_json, atomic_write_text
+from rqcli.planning import plan_episodes
+from rqcli.priors import load_prior
+from rqcli.tasks import get_task
+
+SEED = 1_000_000  # the evaluation seeds of benchmarks/customize.py
+CARTPOLE_PRIOR = RUNS / "priors" / "cartpole-soft-dqn" / "model.zip"
+CARTPOLE_ADDON = ROOT.parent / "rewards" / "cartpole_center.yaml"
+HIGHWAY_PRIOR = RUNS / "priors" / "highway-fast-soft-dqn" / "model.zip"
+HIGHWAY_ADDON = ROOT.parent / "rewards" / "highway_right_lane.yaml"
+
+
+def planner_settings(args) -> dict:
+    return {"iterations": args.iterations, "horizon": args.horizon, "omega_prime": 1.0, "alpha_hat": 1.0,
+            "epsilon": 1.0, "max_steps": args.max_steps}
+
+
+def pilot(task, prior, addon, s: dict, steps: int, episodes: int) -> dict:
+    t0, c0 = time.perf_counter(), time.process_time()
+    rec = plan_episodes(task, prior, addon, episodes=1, seed=SEED + 999, iterations=s["iterations"],
+                        horizon=s["horizon"], omega_prime=s["omega_prime"], alpha_hat=s["alpha_hat"],
+                        epsilon=s["epsilon"], max_steps=steps)[0]
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    per_episode = min(s["max_steps"] or 500, 500)
+    out = {"decisions": rec["decisions"], "wall_s": wall, "cpu_s": cpu,
+           "decisions_per_second": rec["decisions"] / wall, "env_steps_per_decision": rec["env_steps_per_decision"],
+           "outside_env_share": rec["outside_env_share"],
+           "estimated_cpu_s": cpu / rec["decisions"] * per_episode * episodes}
+    print(f"pilot: {rec['decisions']} decisions in {wall:.1f} s wall / {cpu:.1f} s CPU, "
+          f"{out['decisions_per_second']:.1f} decisions/s, {rec['env_steps_per_decision']:.0f} env steps/decision; "
+          f"full run ~{out['estimated_cpu_s'] / 60:.1f} min CPU (at most {episodes} x {per_episode} decisions)",
+          flush=True)
+    return out
+
+
+def planner_records(task, prior, addon, s: dict, episodes: int, path) -> dict:
+    """Per-episode planner records, resumed from / saved to ``path`` after every episode."""
+    state = load_json(path, None)
+    if state is None or state["settings"] != s:
+        state = {"settings": s, "records": {}}
+    for i in range(episodes):
+        if str(i) in state["records"]:
+            continue
+        t0, c0 = time.perf_counter(), time.process_time()
+        rec = plan_episodes(task, prior, addon, episodes=1, seed=SEED + i, iterations=s["iterations"],
+                            horizon=s["horizon"], omega_prime=s["omega_prime"], alpha_hat=s["alpha_hat"],
+                            epsilon=s["epsilon"], max_steps=s["max_steps"])[0]
+        rec["episode_wall_s"] = time.perf_counter() - t0
+        rec["episode_cpu_s"] = time.process_time() - c0
+        state["records"][str(i)] = rec
+        atomic_write_json(path, state)
+        print(f"planner episode {i}: length {rec['length']}, |x| {rec['abs_x']:.3f}, success {rec['success']}, "
+              f"{rec['episode_wall_s']:.0f} s wall / {rec['episode_cpu_s']:.0f} s CPU", flush=True)
+    return state
+
+
+def prior_records(task, model_path, addon, episodes: int, max_steps: int | None) -> tuple[list, float]:
+    """The prior alone on the same seeds: ``evaluate`` (or the same cut as the planner)."""
+    t0 = time.perf_counter()
+    if max_steps is None or max_steps >= 500:
+        res = evaluate(str(model_path), task, addon, episodes=episodes, seed=SEED, deterministic=True)
+        return res["episodes"], time.perf_counter() - t0
+    prior = load_prior(model_path, task)
+    records = []
+    for i in range(episodes):
+        env = make_env(task, addon, channel="addon", monitor=False)
+        obs, _ = env.reset(seed=SEED + i)
+        rec = None
+        for _ in range(max_steps):
+            action, _ = prior.model.predict(obs, deterministic=True)
+            obs, _, term, trunc, info = env.step(int(action))
+            if "rq_episode" in info:
+                rec = dict(info["rq_episode"])
+                break
+        if rec is None:
+            rec = env.episode_summary(False, True, info["rq_features"], info)
+        records.append(rec)
+    return records, time.perf_counter() - t0
+
+
+def _ms(values) -> str:
+    a = np.asarray([v for v in values if v is not None], dtype=float)
+    if a.size == 0:
+        return "-"
+    return f"{a.mean():.3f} ± {a.std():.3f}"
+
+
+def _pct(rate) -> str:
+    return "-" if rate is None else f"{100 * rate:.0f}%"
+
+
+def report(res: dict) -> str:
+    s, p = res["settings"], res["pilot"]
+    plan = [res["planner"][str(i)] for i in range(res["episodes"])]
+    prior = res["prior"]
+    cut = f", episodes cut at {s['max_steps']} steps (prior on the same cut)" if s["max_steps"] else ""
+    diff = np.array([a["abs_x"] - b["abs_x"] for a, b in zip(plan, prior, strict=True)])
+    se = diff.std(ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else float("nan")
+    ratio = np.mean([r["abs_x"] for r in plan]) / np.mean([r["abs_x"] for r in prior])
+    ps, qs = summarize(plan, "cartpole"), summarize(prior, "cartpole")
+    wall = sum(r["episode_wall_s"] for r in plan)
+    cpu = sum(r["episode_cpu_s"] for r in plan)
+    lines = [
+        "# Planner quality: residual max-entropy MCTS vs the prior alone (issue 6)",
+        "",
+        f"Generated by `python benchmarks/plan.py` on {time.strftime('%Y-%m-%d %H:%M')}; {platform.machine()}, "
+        f"{len(os.sched_getaffinity(0))} CPU cores shared with two other long benchmark jobs, torch 1 thread.",
+        "",
+        "## CartPole",
+        "",
+        f"Prior: soft DQN `{CARTPOLE_PRIOR.relative_to(ROOT.parent)}` (alpha 1, 1e5 steps). Add-on "
+        f"`rewards/cartpole_center.yaml` (r_R = -|x|/2.4). Planner: **{s['iterations']} iterations, horizon "
+        f"{s['horizon']}**, omega' = alpha_hat = {s['omega_prime']:g}, epsilon {s['epsilon']:g}, gamma 0.99 "
+        f"(the prior's), one search per decision; **{res['episodes']} episodes**, seeds {SEED}..{SEED + res['episodes'] - 1}"
+        f" for both{cut}. The prior alone: `rqcli.evaluation.evaluate`, deterministic, the same seeds.",
+        "",
+        f"Speed pilot before the run (one episode, {p['decisions']} decisions): {p['decisions_per_second']:.1f} "
+        f"decisions/s, {p['env_steps_per_decision']:.0f} env steps/decision, "
+        f"{100 * p['outside_env_share']:.0f}% of planning time outside env steps (CartPole steps are ~60 us, so "
+        "per-node work — prior forward pass, snapshots, backups — dominates); estimated "
+        f"{p['estimated_cpu_s'] / 60:.1f} min CPU for the run.",
+        "",
+        "| policy | episodes | mean abs(x) | success | basic return | add-on return | length | wall time |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        f"| prior alone | {len(prior)} | {_ms(r['abs_x'] for r in prior)} | "
+        f"{_pct(qs['success_rate'])} | {_ms(r['basic_return'] for r in prior)} | "
+        f"{_ms(r['addon_return'] for r in prior)} | {_ms(r['length'] for r in prior)} | {res['prior_wall_s']:.1f} s |",
+        f"| planner ({s['iterations']} it, H {s['horizon']}) | {len(plan)} | {_ms(r['abs_x'] for r in plan)} | "
+        f"{_pct(ps['success_rate'])} | {_ms(r['basic_return'] for r in plan)} | "
+        f"{_ms(r['addon_return'] for r in plan)} | {_ms(r['length'] for r in plan)} | {wall:.0f} s ({cpu:.0f} s CPU) |",
+        "",
+        f"Mean abs(x), planner / prior: **{ratio:.2f}**; paired difference per episode {diff.mean():+.4f} ± "
+        f"{se:.4f} (s.e.), {diff.mean() / se if se > 0 else 0.0:+.1f} standard errors. "
+        f"Planner: {np.mean([r['decisions_per_second'] for r in plan]):.1f} decisions/s, "
+        f"{np.mean([r['env_steps_per_decision'] for r in plan]):.0f} env steps/decision, "
+        f"{100 * np.mean([r['outside_env_share'] for r in plan]):.0f}% outside env steps.",
+        "",
+        "Reading: the search sees r_R over only H steps (H x 0.02 s of CartPole time) through random "
+        "rollouts, so Q_R differences between the two actions are of order 1e-2, against prior "
+        "log-probability gaps of ~0.1-2 nats at omega' = 1; the planner can only re-rank actions where "
+        "the prior is nearly indifferent. Residual soft DQN (benchmarks/customize.py) learns Q_R over "
+        "the whole discounted future and is the method that moves |x| a lot on CartPole.",
+        "",
+        "## Highway",
+        "",
+    ]
+    if res.get("highway") is None:
+        lines += [
+            "Not run: no highway-fast prior was trained in this session "
+            f"(`{HIGHWAY_PRIOR.relative_to(ROOT.parent)}` does not exist; 5e5 soft-DQN steps at ~50 "
+            "steps/s are ~3 h on this machine). Planner speed on highway-fast is measured with an "
+            "untrained prior in plan_speed.md.",
+        ]
+    else:
+        h = res["highway"]
+        lines += [f"Prior `{HIGHWAY_PRIOR.relative_to(ROOT.parent)}`, {h['episodes']} episodes, "
+                  f"{h['iterations']} iterations, horizon {h['horizon']}, wall {h['wall_s']:.0f} s.", "",
+                  "| policy | success | lane | basic return | add-on return |", "|---|---:|---:|---:|---:|"]
+        for name in ("prior", "planner"):
+            recs = h[name]
+            succ = np.mean([r["success"] for r in recs])
+            lines.append(f"| {name} | {100 * succ:.0f}% | {_ms(r['lane'] for r in recs)} | "
+                         f"{_ms(r['basic_return'] for r in recs)} | {_ms(r['addon_return'] for r in recs)} |")
+    lines += ["", f"Reproduce: `.venv/bin/python benchmarks/plan.py --episodes {res['episodes']} --iterations "
+              f"{s['iterations']} --horizon {s['horizon']}" + (f" --max-steps {s['max_steps']}" if s["max_steps"] else "")
+              + "` (resumes from the per-episode json in benchmarks/runs/plan/).", ""]
+    return "\n".join(lines)
+
+
+def highway(args) -> dict | None:
+    if not HIGHWAY_PRIOR.exists():
+        return None
+    task = get_task("highway-fast")
+    addon = load_addon(str(HIGHWAY_ADDON), task)
+    prior = load_prior(HIGHWAY_PRIOR, task)
+    t0 = time.perf_counter()
+    planned = plan_episodes(task, prior, addon, episodes=args.highway_episodes, seed=SEED,
+                            iterations=args.highway_iterations, horizon=6, rollout_observations=False)
+    base = evaluate(str(HIGHWAY_PRIOR), task, addon, episodes=args.highway_episodes, seed=SEED)["episodes"]
+    return {"episodes": args.highway_episodes, "iterations": args.highway_iterations, "horizon": 6,
+            "planner": planned, "prior": base, "wall_s": time.perf_counter() - t0}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--iterations", type=int, default=100)
+    ap.add_argument("--horizon", type=int, default=6)
+    ap.add_argument("--max-steps", type=int, default=None)
+    ap.add_argument("--pilot-steps", type=int, default=100)
+    ap.add_argument("--pilot-only", action="store_true", help="only the speed pilot")
+    ap.add_argument("--highway-episodes", type=int, default=20)
+    ap.add_argument("--highway-iterations", type=int, default=50)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    task = get_task("cartpole")
+    addon = load_addon(str(CARTPOLE_ADDON), task)
+    prior = load_prior(CARTPOLE_PRIOR, task)
+    s = planner_settings(args)
+    p = pilot(task, prior, addon, s, args.pilot_steps, args.episodes)
+    if args.pilot_only:
+        return
+    name = f"cartpole_it{s['iterations']}_h{s['horizon']}" + (f"_cut{s['max_steps']}" if s["max_steps"] else "")
+    state = planner_records(task, prior, addon, s, args.episodes, RUNS / "plan" / f"{name}.json")
+    prior_recs, prior_wall = prior_records(task, CARTPOLE_PRIOR, addon, args.episodes, s["max_steps"])
+    res = {"settings": s, "episodes": args.episodes, "pilot": p, "planner": state["records"],
+           "prior": prior_recs, "prior_wall_s": prior_wall, "highway": highway(args)}
+    atomic_write_json(RUNS / "plan" / f"{name}_result.json", res)
+    text = report(res)
+    atomic_write_text(RESULTS / "plan.md", text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,293 @@
+"""``rq customize``: residual Q-learning runs on real priors, Table 4 defaults, prior-scale measurement."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+import yaml
+from fixtures import (
+    cartpole_obs,
+    dqn_model,
+    mountaincar_obs,
+    sac_model,
+    save,
+    soft_dqn_model,
+    td3_model,
+)
+
+from rqcli.addons import load_addon
+from rqcli.algos.prior_carrier import read_embedded_prior_meta
+from rqcli.customize import AUTO_RATIO, WARN_RATIO, _prior_gap, customize, measure_prior_scale
+from rqcli.errors import RQError
+from rqcli.models import file_hash, load_model
+from rqcli.priors import load_prior
+from rqcli.tasks import get_task
+from rqcli.training import train_prior
+
+REPO = Path(__file__).resolve().parents[1]
+CARTPOLE = get_task("cartpole")
+MOUNTAINCAR = get_task("mountaincar")
+CART_ADDON = REPO / "rewards" / "cartpole_center.yaml"
+MC_ADDON = REPO / "rewards" / "mountaincar_no_negative.py"
+SAC_HP = {"batch_size": 32, "gradient_steps": 2, "train_freq": 16, "policy_kwargs": "dict(net_arch=[16, 16])"}
+DQN_HP = {"learning_starts": 50, "train_freq": 50, "gradient_steps": 2}
+
+
+@pytest.fixture(scope="module")
+def priors(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("priors")
+    # an rq prior with its run directory (config.yaml: task and hyperparameters come from it)
+    run = train_prior("cartpole", "soft-dqn", timesteps=200, eval_episodes=0, progress=False, out=folder / "soft",
+                      hp=["policy_kwargs=dict(net_arch=[16, 16])", "learning_starts=100", "train_freq=50",
+                          "gradient_steps=2"])
+    return {
+        "soft": run.model_path,
+        # bare zips (no run directory): the task must be given, hyperparameters come from the yml files
+        "sac": save(sac_model(), folder / "sac" / "sac.zip"),
+        "dqn": save(dqn_model(), folder / "dqn" / "dqn.zip"),
+        "td3": save(td3_model(), folder / "td3" / "td3.zip"),
+        "soft_bare": save(soft_dqn_model(alpha=0.5, sharpen=3.0), folder / "soft_bare" / "soft.zip"),
+    }
+
+
+def _config(run_dir):
+    return yaml.safe_load((Path(run_dir) / "config.yaml").read_text())
+
+
+def test_customize_soft_dqn_cartpole_prior(tmp_path, priors):
+    scales = []
+    result = customize(priors["soft"], CART_ADDON, timesteps=200, out=tmp_path / "run", eval_episodes=0,
+                       progress=False, hp=DQN_HP, on_scale=scales.append, command=["rq", "customize"])
+    model = load_model(result.model_path, CARTPOLE)
+    assert type(model).__name__ == "ResidualSoftDQN" and model.rq_loaded_algo == "residual-dqn"
+    assert model.num_timesteps == 200
+    # the prior travels inside the zip
+    assert model.prior is not None and model.prior.algo == "soft-dqn"
+    assert model.prior_hash == file_hash(priors["soft"])
+    assert read_embedded_prior_meta(result.model_path)["sha256"] == file_hash(priors["soft"])
+    original = load_prior(priors["soft"], CARTPOLE)
+    obs = cartpole_obs(32)
+    th.testing.assert_close(model.prior.log_prob_all(obs), original.log_prob_all(obs))
+    # Table 4 (cartpole): omega' = alpha_hat = 1
+    assert model.omega_prime == 1.0 and model.alpha_hat == 1.0
+    cfg = _config(result.run_dir)
+    assert cfg["kind"] == "customized" and cfg["method"] == "residual" and cfg["algo"] == "residual-dqn"
+    assert cfg["task"] == "cartpole"  # inferred from the prior's run directory
+    assert cfg["prior_sha256"] == file_hash(priors["soft"]) and cfg["prior_algo"] == "soft-dqn"
+    assert cfg["prior_temperature"] == 1.0
+    assert cfg["hyperparams"]["omega_prime"] == 1.0 and cfg["hyperparams"]["alpha_hat"] == 1.0
+    assert cfg["hyperparams_from"] == "prior run"
+    assert cfg["hyperparams"]["policy_kwargs"] == "dict(net_arch=[16, 16])"  # the prior's own
+    assert cfg["hyperparams"]["learning_starts"] == 50  # --hp on top
+    assert cfg["channel"] == "addon" and cfg["addon"].endswith("cartpole_center.yaml")
+    assert len(scales) == 1 and cfg["prior_scale"]["prior_gap"] == pytest.approx(scales[0].prior_gap)
+    metrics = json.loads((result.run_dir / "metrics.json").read_text())
+    assert metrics["prior_scale"]["omega_prime"] == 1.0 and metrics["timesteps"] == 200
+    # the residual learned from the add-on channel: the training curve records add-on returns
+    curve = (result.run_dir / "learning_curve.csv").read_text().splitlines()
+    assert len(curve) > 1 and "addon_return" in curve[0]
+    rows = [dict(zip(curve[0].split(","), line.split(","), strict=True)) for line in curve[1:]]
+    assert all(float(r["addon_return"]) <= 0 for r in rows)
+
+
+def test_customize_sac_mountaincar_prior_uses_table4_defaults(tmp_path, priors):
+    result = customize(priors["sac"], MC_ADDON, task="mountaincar", timesteps=200, out=tmp_path / "run",
+                       eval_episodes=0, progress=False, hp=SAC_HP)
+    model = load_model(result.model_path, MOUNTAINCAR)
+    assert type(model).__name__ == "ResidualSAC" and model.rq_loaded_algo == "residual-sac"
+    assert model.prior is not None and model.prior.algo == "sac"
+    assert model.prior_hash == file_hash(priors["sac"])
+    # Table 4 (mountaincar): omega' = 0.1, alpha_hat = 0.1 (SAC's fixed entropy coefficient)
+    assert model.omega_prime == pytest.approx(0.1)
+    assert float(model.ent_coef_tensor) == pytest.approx(0.1)
+    cfg = _config(result.run_dir)
+    assert cfg["hyperparams"]["omega_prime"] == pytest.approx(0.1)
+    assert cfg["hyperparams"]["alpha_hat"] == pytest.approx(0.1)
+    assert cfg["prior_sha256"] == file_hash(priors["sac"]) and cfg["prior_algo"] == "sac"
+    assert cfg["hyperparams_from"] == "sac.yml[mountaincar]"
+    assert cfg["hyperparams"]["gamma"] == pytest.approx(0.9999)  # from sac.yml[mountaincar]
+    assert cfg["hyperparams"]["batch_size"] == 32  # --hp on top
+    assert "ent_coef" not in cfg["hyperparams"]  # the prior's alpha is not the customized policy's
+    acts = np.linspace(-1, 1, 16, dtype=np.float32).reshape(16, 1)
+    original = load_prior(priors["sac"], MOUNTAINCAR)
+    obs = mountaincar_obs(16)
+    th.testing.assert_close(model.prior.log_prob(obs, acts), original.log_prob(obs, acts))
+
+
+def test_explicit_omega_alpha_and_warm_start_are_used(tmp_path, priors):
+    result = customize(priors["sac"], MC_ADDON, task="mountaincar", omega_prime=0.3, alpha_hat=0.05,
+                       warmstart_steps=1000, warmstart_scale=4.0, timesteps=100, out=tmp_path / "run",
+                       eval_episodes=0, progress=False, hp=SAC_HP)
+    model = load_model(result.model_path)
+    assert model.omega_prime == pytest.approx(0.3) and float(model.ent_coef_tensor) == pytest.approx(0.05)
+    assert model.warmstart_steps == 1000 and model.warmstart_scale == 4.0
+    assert model.effective_omega_prime == pytest.approx(1.2)  # 100 steps < 1000: still warm
+    hp = _config(result.run_dir)["hyperparams"]
+    assert hp["omega_prime"] == 0.3 and hp["alpha_hat"] == 0.05 and hp["warmstart_steps"] == 1000
+
+
+def test_customize_with_td3_prior_and_std(tmp_path, priors):
+    result = customize(priors["td3"], MC_ADDON, task="mountaincar", prior_std=0.2, timesteps=100,
+                       out=tmp_path / "run", eval_episodes=0, progress=False, hp=SAC_HP)
+    model = load_model(result.model_path)
+    assert model.prior.algo == "td3" and model.prior.std == pytest.approx(0.2)
+    assert read_embedded_prior_meta(result.model_path)["std"] == pytest.approx(0.2)
+    cfg = _config(result.run_dir)
+    assert cfg["prior_std"] == 0.2 and cfg["prior_algo"] == "td3"
+
+
+def test_customized_run_resumes_with_its_prior(tmp_path, priors):
+    from rqcli.training import resume
+
+    out = tmp_path / "run"
+    customize(priors["soft"], CART_ADDON, timesteps=200, out=out, eval_episodes=0, progress=False, hp=DQN_HP,
+              checkpoint_every=100)
+    ckpt = load_model(out / "checkpoints" / "model.zip", CARTPOLE)
+    assert ckpt.prior is not None and ckpt.prior_hash == file_hash(priors["soft"])
+    result = resume(out, progress=False, extra_timesteps=100)
+    model = load_model(result.model_path, CARTPOLE)
+    assert model.num_timesteps == 300 and type(model).__name__ == "ResidualSoftDQN"
+    assert model.prior_hash == file_hash(priors["soft"]) and model.omega_prime == 1.0
+    # it kept training on the add-on channel
+    assert result.metrics["eval"]["addon_return"]["mean"] <= 0
+
+
+# ---- prior-scale measurement ------------------------------------------------------------------------
+def test_prior_gap_formula_on_a_fixed_batch(priors):
+    prior = load_prior(priors["soft_bare"], CARTPOLE)
+    batch = cartpole_obs(101)
+    lp = prior.log_prob_all(batch).numpy()
+    # median over states of log pi(best|s) - mean_{a != best} log pi(a|s) (2 actions: the other one)
+    expected = np.median(lp.max(axis=1) - lp.min(axis=1))
+    assert _prior_gap(prior, batch, np.random.default_rng(0)) == pytest.approx(float(expected), rel=1e-5)
+
+
+def test_sharper_prior_has_a_larger_gap(priors):
+    addon = load_addon(CART_ADDON, CARTPOLE)
+    soft = load_prior(priors["soft_bare"], CARTPOLE, algo="dqn", temperature=1.0)
+    sharp = load_prior(priors["soft_bare"], CARTPOLE, algo="dqn", temperature=0.01)
+    s_soft = measure_prior_scale(soft, CARTPOLE, addon, 1.0, 1.0, steps=300, seed=0)
+    s_sharp = measure_prior_scale(sharp, CARTPOLE, addon, 1.0, 1.0, steps=300, seed=0)
+    assert s_soft.states == s_sharp.states == 300
+    # log pi scales with 1/T, so the gap grows ~100x from T = 1 to T = 0.01
+    assert s_sharp.prior_gap > 20 * s_soft.prior_gap > 0
+    assert s_sharp.ratio > s_soft.ratio and s_sharp.dominated
+    assert s_sharp.ratio == pytest.approx(1.0 * s_sharp.prior_gap / s_sharp.addon_range)
+    assert s_sharp.addon_range > 0 and not s_sharp.auto
+    d = s_sharp.as_dict()
+    assert d["prior_term"] == pytest.approx(s_sharp.prior_gap) and d["warn_ratio"] == WARN_RATIO
+
+
+def test_auto_omega_prime(priors):
+    addon = load_addon(CART_ADDON, CARTPOLE)
+    sharp = load_prior(priors["soft_bare"], CARTPOLE, algo="dqn", temperature=0.01)
+    scale = measure_prior_scale(sharp, CARTPOLE, addon, "auto", 1.0, steps=300, seed=0)
+    assert scale.auto and scale.omega_prime < 1.0  # not capped
+    # omega' * gap = AUTO_RATIO * addon_range
+    assert scale.omega_prime * scale.prior_gap == pytest.approx(AUTO_RATIO * scale.addon_range, rel=1e-6)
+    assert scale.ratio == pytest.approx(AUTO_RATIO, rel=1e-6) and not scale.dominated
+    # a flat prior would need omega' > alpha_hat: capped at alpha_hat
+    flat = load_prior(priors["soft_bare"], CARTPOLE, algo="dqn", temperature=100.0)
+    capped = measure_prior_scale(flat, CARTPOLE, addon, "auto", 0.5, steps=300, seed=0)
+    assert capped.omega_prime == pytest.approx(0.5)
+    assert capped.omega_prime * capped.prior_gap < AUTO_RATIO * capped.addon_range
+
+
+def test_measure_prior_scale_on_continuous_prior(tmp_path):
+    # a trained-like (narrow) SAC prior; a broad squashed Gaussian's density is not highest at tanh(mean)
+    model = sac_model()
+    with th.no_grad():
+        model.actor.log_std.weight.zero_()
+        model.actor.log_std.bias.fill_(-2.0)  # std = 0.14 everywhere
+    path = save(model, tmp_path / "sac.zip")
+    prior = load_prior(path, MOUNTAINCAR)
+    addon = load_addon(MC_ADDON, MOUNTAINCAR)
+    scale = measure_prior_scale(prior, MOUNTAINCAR, addon, 0.1, 0.1, steps=200, seed=0)
+    assert np.isfinite(scale.prior_gap) and scale.prior_gap > 0  # the mode beats uniform actions
+    assert scale.addon_range == pytest.approx(0.1)  # r_R is 0 or -0.1
+
+
+def test_customize_auto_records_the_chosen_omega(tmp_path, priors):
+    result = customize(priors["soft"], CART_ADDON, omega_prime="auto", timesteps=60, out=tmp_path / "run",
+                       eval_episodes=0, progress=False, hp=DQN_HP)
+    cfg = _config(result.run_dir)
+    chosen = cfg["prior_scale"]["omega_prime"]
+    assert cfg["prior_scale"]["auto"] is True and cfg["hyperparams"]["omega_prime"] == pytest.approx(chosen)
+    assert 0 < chosen <= 1.0  # capped at alpha_hat
+    assert load_model(result.model_path).omega_prime == pytest.approx(chosen)
+
+
+# ---- bad input --------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kwargs,message", [
+    (dict(omega_prime=0.0), "omega-prime must be > 0"),
+    (dict(omega_prime=-1.0), "omega-prime must be > 0"),
+    (dict(omega_prime="abc"), "omega-prime must be a positive number or 'auto'"),
+    (dict(alpha_hat=0.0), "alpha-hat must be > 0"),
+    (dict(alpha_hat="auto"), "only available for continuous actions"),
+    (dict(timesteps=0), "positive number"),
+    (dict(method="magic"), "unknown method"),
+])
+def test_bad_customize_arguments(tmp_path, priors, kwargs, message):
+    with pytest.raises(RQError, match=message):
+        customize(priors["soft"], CART_ADDON, out=tmp_path / "run", eval_episodes=0, progress=False, **kwargs)
+    assert not (tmp_path / "run" / "model.zip").exists()
+
+
+def test_bad_priors_and_addons(tmp_path, priors):
+    with pytest.raises(RQError, match="prior not found"):
+        customize(tmp_path / "missing.zip", CART_ADDON, task="cartpole", out=tmp_path / "a", progress=False)
+    with pytest.raises(RQError, match="written for task 'mountaincar'"):
+        customize(priors["soft"], MC_ADDON, out=tmp_path / "b", progress=False)
+    with pytest.raises(RQError, match="--prior-temperature"):
+        customize(priors["dqn"], CART_ADDON, task="cartpole", out=tmp_path / "c", progress=False)
+    with pytest.raises(RQError, match="--prior-std"):
+        customize(priors["td3"], MC_ADDON, task="mountaincar", out=tmp_path / "d", progress=False)
+    with pytest.raises(RQError, match="observation space"):
+        customize(priors["sac"], CART_ADDON, task="cartpole", out=tmp_path / "e", progress=False)
+    with pytest.raises(RQError, match="cannot tell the task"):
+        no_task_addon = tmp_path / "addon.yaml"
+        no_task_addon.write_text("name: x\nexpression: -abs(obs[0])\n")
+        customize(priors["sac"], no_task_addon, out=tmp_path / "f", progress=False)
+    out = tmp_path / "g"
+    out.mkdir()
+    (out / "model.zip").write_bytes(b"old")
+    with pytest.raises(RQError, match="already holds a model.zip"):
+        customize(priors["soft"], CART_ADDON, out=out, progress=False)
+    assert (out / "model.zip").read_bytes() == b"old"
+
+
+# ---- CLI --------------------------------------------------------------------------------------------
+def test_cli_customize_json(tmp_path, priors):
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "rqcli.cli", "customize", str(priors["dqn"]), "--addon", str(CART_ADDON),
+         "--task", "cartpole", "--prior-temperature", "0.5", "--omega-prime", "0.7", "--timesteps", "60",
+         "--hp", "learning_starts=1000", "--eval-episodes", "0", "--out", str(out), "--json"],
+        capture_output=True, text=True, cwd=REPO, timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert data["run_dir"] == str(out) and data["model"] == str(out / "model.zip")
+    scale = data["prior_scale"]
+    assert scale["omega_prime"] == pytest.approx(0.7) and scale["prior_gap"] > 0 and scale["auto"] is False
+    assert scale["ratio"] == pytest.approx(0.7 * scale["prior_gap"] / scale["addon_range"], rel=1e-6)
+    cfg = _config(out)
+    assert cfg["prior_algo"] == "dqn" and cfg["prior_temperature"] == 0.5
+    model = load_model(out / "model.zip")
+    assert model.prior.algo == "dqn" and model.prior.temperature == pytest.approx(0.5)
+
+
+def test_cli_customize_bad_input_is_one_line(tmp_path, priors):
+    proc = subprocess.run(
+        [sys.executable, "-m", "rqcli.cli", "customize", str(priors["dqn"]), "--addon", str(CART_ADDON),
+         "--task", "cartpole", "--out", str(tmp_path / "run")],
+        capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 2
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "--prior-temperature" in lines[0]
+    assert "Traceback" not in proc.stderr
