@@ -6,6 +6,12 @@ import json
 import time
 from pathlib import Path
 
+import torch
+
+# Small MLPs train fastest on one thread, and benchmark jobs share a 2-core machine:
+# without this, each process spawns a thread per core and they oversubscribe the CPU.
+torch.set_num_threads(1)
+
 ROOT = Path(__file__).resolve().parent
 RESULTS = ROOT / "results"
 RUNS = ROOT / "runs"  # git-ignored: models and logs of benchmark runs

@@ -51,8 +51,18 @@ def main() -> None:
             continue
         if not model_path(name).exists():
             t0 = time.time()
-            r = train_prior(task, algo, timesteps=steps, seed=args.seed, out=model_path(name).parent, eval_episodes=0,
-                            progress=False, command=["benchmarks/priors.py", name])
+            run_dir = model_path(name).parent
+            if (run_dir / "checkpoints" / "model.zip").exists():
+                from rqcli.training import resume
+
+                r = resume(run_dir, progress=False)
+            else:
+                if run_dir.exists():
+                    import shutil
+
+                    shutil.rmtree(run_dir)
+                r = train_prior(task, algo, timesteps=steps, seed=args.seed, out=run_dir, eval_episodes=0,
+                                progress=False, checkpoint_every=10_000, command=["benchmarks/priors.py", name])
             results.setdefault(name, {})["train_wall_time_s"] = round(time.time() - t0, 1)
             results[name]["timesteps"] = int(r.metrics["timesteps"])
         _evaluate(results, name, task, args)
@@ -72,8 +82,17 @@ def main() -> None:
             results[name]["timesteps"] = int(r.metrics["timesteps"])
             results[name]["demo_stats"] = r.metrics["demo_stats"]
         _evaluate(results, name, task, args)
-    atomic_write_json(RESULTS / "priors.json", results)
+    save(results)
     write_markdown(results)
+
+
+def save(results: dict) -> None:
+    """Merge into the results file (several benchmark processes may write it)."""
+    merged = load_json(RESULTS / "priors.json", {})
+    for key, value in results.items():
+        merged.setdefault(key, {}).update(value)
+    results.update(merged)
+    atomic_write_json(RESULTS / "priors.json", merged)
 
 
 def _evaluate(results, name, task, args) -> None:
@@ -83,7 +102,7 @@ def _evaluate(results, name, task, args) -> None:
     t = get_task(task)
     res = evaluate(model_path(name), t, addon=None, episodes=args.episodes, seed=1_000_000)
     entry["eval"] = res["summary"]
-    atomic_write_json(RESULTS / "priors.json", results)
+    save(results)
 
 
 def write_markdown(results) -> None:
