@@ -114,7 +114,7 @@ def train_prior_cmd(
     progress = not as_json
     overrides = training_overrides(hp, demo_episodes)
     if resume is not None:
-        result = training.resume(resume, progress=progress)
+        result = training.resume(resume, progress=progress, eval_episodes=eval_episodes)
     elif method == "rl":
         result = training.train_prior(task, algo, timesteps=timesteps, seed=seed, out=out, hp=overrides,
                                       config_file=config, checkpoint_every=checkpoint_every,
@@ -212,7 +212,7 @@ def customize(
     from rqcli import training
 
     if resume is not None:
-        _report_run(training.resume(resume, progress=not as_json), as_json)
+        _report_run(training.resume(resume, progress=not as_json, eval_episodes=eval_episodes), as_json)
         return
 
     def show_scale(scale) -> None:

@@ -179,7 +179,8 @@ def _learn(model, run_dir: Path, task: Task, total: int, seed: int, algo: str, p
     return RunResult(run_dir, model_path, metrics, wall)
 
 
-def resume(run_dir: str | Path, progress: bool = True, extra_timesteps: int | None = None) -> RunResult:
+def resume(run_dir: str | Path, progress: bool = True, extra_timesteps: int | None = None,
+           eval_episodes: int = 20) -> RunResult:
     """Continue an interrupted run from ``checkpoints/`` (model + replay buffer)."""
     run_dir = Path(run_dir)
     config = read_config(run_dir)
@@ -189,6 +190,10 @@ def resume(run_dir: str | Path, progress: bool = True, extra_timesteps: int | No
     task = get_task(config["task"])
     algo = config["algo"]
     total = int(config["timesteps"]) + int(extra_timesteps or 0)
+    if extra_timesteps:
+        from rqcli.runs import write_run_files
+
+        write_run_files(run_dir, {**config, "timesteps": total})
     n_envs = int(config.get("hyperparams", {}).get("n_envs", 1))
     addon = None
     if config.get("addon"):
@@ -205,6 +210,10 @@ def resume(run_dir: str | Path, progress: bool = True, extra_timesteps: int | No
     if (ckpt / "replay_buffer.pkl").exists() and hasattr(model, "load_replay_buffer"):
         model.load_replay_buffer(ckpt / "replay_buffer.pkl")
     curve = read_curve(ckpt / "learning_curve.csv")
-    return _learn(model, run_dir, task, total, int(config["seed"]), algo, progress,
-                  config.get("checkpoint_every"), 20, reset=False, curve=curve, addon=addon, channel=channel,
-                  best_model=config.get("kind") == "prior")
+    result = _learn(model, run_dir, task, total, int(config["seed"]), algo, progress,
+                    config.get("checkpoint_every"), eval_episodes, reset=False, curve=curve, addon=addon,
+                    channel=channel, best_model=config.get("kind") == "prior")
+    if config.get("prior_scale"):
+        result.metrics["prior_scale"] = config["prior_scale"]
+        write_metrics(run_dir, result.metrics)
+    return result
