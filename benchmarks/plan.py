@@ -69,6 +69,37 @@ def pilot(task, prior, addon, s: dict, steps: int, episodes: int) -> dict:
     return out
 
 
+def diagnose(task, prior, addon, s: dict, decisions: int) -> dict:
+    """Why the planner does (not) change the prior's actions: root gaps along one episode."""
+    from rqcli.planning import ResidualMENTS, snapshot
+
+    real = make_env(task, addon, channel="addon", monitor=False)
+    sim = make_env(task, addon, channel="addon", monitor=False)
+    obs, _ = real.reset(seed=SEED)
+    sim.reset(seed=SEED)
+    planner = ResidualMENTS(prior, 2, iterations=s["iterations"], horizon=s["horizon"],
+                            omega_prime=s["omega_prime"], alpha_hat=s["alpha_hat"], epsilon=s["epsilon"],
+                            gamma=float(prior.model.gamma), rng=np.random.default_rng([SEED, 0]))
+    q_gap, lp_gap, differs = [], [], []
+    for _ in range(decisions):
+        root = planner.search(sim, obs, state=snapshot(real))
+        lp = planner._node_log_pi(root)
+        action = int(np.argmax(planner.root_scores(root)))
+        q_gap.append(abs(root.q[1] - root.q[0]))
+        lp_gap.append(abs(s["omega_prime"] * (lp[1] - lp[0])))
+        differs.append(action != int(np.argmax(lp)))
+        obs, _, term, trunc, _ = real.step(action)
+        if term or trunc:
+            break
+    q_gap, lp_gap = np.array(q_gap), np.array(lp_gap)
+    out = {"decisions": len(q_gap), "q_gap_median": float(np.median(q_gap)), "q_gap_p90": float(np.quantile(q_gap, 0.9)),
+           "logpi_gap_median": float(np.median(lp_gap)), "logpi_gap_p10": float(np.quantile(lp_gap, 0.1)),
+           "share_q_gap_exceeds_logpi_gap": float(np.mean(q_gap > lp_gap)),
+           "share_action_differs": float(np.mean(differs))}
+    print(f"diagnosis: {out}", flush=True)
+    return out
+
+
 def planner_records(task, prior, addon, s: dict, episodes: int, path) -> dict:
     """Per-episode planner records, resumed from / saved to ``path`` after every episode."""
     state = load_json(path, None)
@@ -126,7 +157,7 @@ def _pct(rate) -> str:
 
 
 def report(res: dict) -> str:
-    s, p = res["settings"], res["pilot"]
+    s, p, d = res["settings"], res["pilot"], res["diagnosis"]
     plan = [res["planner"][str(i)] for i in range(res["episodes"])]
     prior = res["prior"]
     cut = f", episodes cut at {s['max_steps']} steps (prior on the same cut)" if s["max_steps"] else ""
@@ -171,11 +202,16 @@ def report(res: dict) -> str:
         f"{np.mean([r['env_steps_per_decision'] for r in plan]):.0f} env steps/decision, "
         f"{100 * np.mean([r['outside_env_share'] for r in plan]):.0f}% outside env steps.",
         "",
-        "Reading: the search sees r_R over only H steps (H x 0.02 s of CartPole time) through random "
-        "rollouts, so Q_R differences between the two actions are of order 1e-2, against prior "
-        "log-probability gaps of ~0.1-2 nats at omega' = 1; the planner can only re-rank actions where "
-        "the prior is nearly indifferent. Residual soft DQN (benchmarks/customize.py) learns Q_R over "
-        "the whole discounted future and is the method that moves |x| a lot on CartPole.",
+        f"Diagnosis (the first {d['decisions']} decisions of episode 0, same settings): the root's "
+        f"|Q_R(s,1) - Q_R(s,0)| has median {d['q_gap_median']:.4f} (90th percentile {d['q_gap_p90']:.4f}); "
+        f"the prior's omega' |log pi(1|s) - log pi(0|s)| has median {d['logpi_gap_median']:.3f} (10th "
+        f"percentile {d['logpi_gap_p10']:.3f}); the Q_R gap is the larger one at "
+        f"{100 * d['share_q_gap_exceeds_logpi_gap']:.1f}% of decisions and the planner's action differs from "
+        f"the prior's argmax at {100 * d['share_action_differs']:.1f}%. The search sees r_R = -|x|/2.4 over "
+        f"only H = {s['horizon']} steps ({0.02 * s['horizon']:.2f} s of CartPole time), where one push "
+        "barely moves x, so it re-ranks actions only where the prior is nearly indifferent. Residual soft "
+        "DQN (benchmarks/customize.py) learns Q_R over the whole discounted future and is the method "
+        "that moves |x| on CartPole.",
         "",
         "## Highway",
         "",
@@ -225,6 +261,7 @@ def main() -> None:
     ap.add_argument("--max-steps", type=int, default=None)
     ap.add_argument("--pilot-steps", type=int, default=100)
     ap.add_argument("--pilot-only", action="store_true", help="only the speed pilot")
+    ap.add_argument("--diagnose-decisions", type=int, default=200)
     ap.add_argument("--highway-episodes", type=int, default=20)
     ap.add_argument("--highway-iterations", type=int, default=50)
     args = ap.parse_args()
@@ -239,7 +276,8 @@ def main() -> None:
     name = f"cartpole_it{s['iterations']}_h{s['horizon']}" + (f"_cut{s['max_steps']}" if s["max_steps"] else "")
     state = planner_records(task, prior, addon, s, args.episodes, RUNS / "plan" / f"{name}.json")
     prior_recs, prior_wall = prior_records(task, CARTPOLE_PRIOR, addon, args.episodes, s["max_steps"])
-    res = {"settings": s, "episodes": args.episodes, "pilot": p, "planner": state["records"],
+    diagnosis = diagnose(task, prior, addon, s, args.diagnose_decisions)
+    res = {"settings": s, "episodes": args.episodes, "pilot": p, "diagnosis": diagnosis, "planner": state["records"],
            "prior": prior_recs, "prior_wall_s": prior_wall, "highway": highway(args)}
     atomic_write_json(RUNS / "plan" / f"{name}_result.json", res)
     text = report(res)

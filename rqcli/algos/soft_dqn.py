@@ -62,15 +62,18 @@ class SoftDQN(DQN):
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = False):
         obs_t, vectorized = self.policy.obs_to_tensor(observation)
-        with th.no_grad():
-            logits = self.action_logits(obs_t)
-            if deterministic:
-                actions = logits.argmax(dim=1)
-            else:
-                actions = th.distributions.Categorical(logits=logits).sample()
-        actions = actions.cpu().numpy()
+        n = obs_t.shape[0]
+        explore = np.zeros(n, dtype=bool)
         if not deterministic and self.exploration_rate > 0:
-            explore = np.random.rand(len(actions)) < self.exploration_rate
+            explore = np.random.rand(n) < self.exploration_rate
+        if explore.all():  # epsilon step for every env: no network pass needed (as SB3's DQN)
+            actions = np.random.randint(self.action_space.n, size=n)
+        else:
+            with th.no_grad():
+                logits = self.action_logits(obs_t)
+                if not deterministic:  # a sample of softmax(logits), by the Gumbel-max trick
+                    logits = logits - th.log(-th.log(th.rand_like(logits).clamp_min(1e-20)))
+                actions = logits.argmax(dim=1).cpu().numpy()
             if explore.any():
                 actions[explore] = np.random.randint(self.action_space.n, size=int(explore.sum()))
         if not vectorized:
