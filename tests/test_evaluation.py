@@ -218,6 +218,7 @@ def test_summary_shape_and_population_std(cartpole):
             "total_return": 0.0,
             "length": 10,
             "abs_x": 0.1,
+            "mean_x": -0.1,
             "success": 1.0,
         },
         {
@@ -227,6 +228,7 @@ def test_summary_shape_and_population_std(cartpole):
             "total_return": 0.0,
             "length": 30,
             "abs_x": 0.3,
+            "mean_x": 0.3,
             "success": 0.0,
         },
     ]
@@ -240,6 +242,7 @@ def test_summary_shape_and_population_std(cartpole):
         "total_return",
         "length",
         "abs_x",
+        "mean_x",
     ]
     assert s["task"] == "cartpole" and s["episodes"] == 2 and s["success_rate"] == 0.5
     assert s["basic_return"] == {"mean": 2.0, "std": 1.0}  # ddof=0
@@ -299,5 +302,5 @@ def test_progress_and_table(cartpole, center):
     )
     assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
     table = summary_table(result["summary"])
-    assert table.row_count == 5  # 4 returns/length + abs_x
+    assert table.row_count == 6  # 4 returns/length + abs_x + mean_x
     assert "success 0.0%" in str(table.title)
