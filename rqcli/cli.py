@@ -470,6 +470,11 @@ def demo(
 def main() -> None:
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo rendering (before mujoco is imported)
+    import torch
+
+    # rq trains small MLPs on the CPU: one thread is fastest and doesn't oversubscribe the cores
+    # when several runs share a machine. RQ_TORCH_THREADS=N overrides.
+    torch.set_num_threads(int(os.environ.get("RQ_TORCH_THREADS", "1")))
     debug = "--debug" in sys.argv
     try:
         app(standalone_mode=False)
