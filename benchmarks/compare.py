@@ -27,20 +27,33 @@ def main() -> None:
     ap.add_argument("--methods", default="prior,residual,greedy,full,likelihood-reward,kl-reward")
     args = ap.parse_args()
     out = RUNS / f"compare-{args.task}-{args.timesteps}"
-    res = compare(args.task, RUNS / "priors" / PRIORS[args.task] / "model.zip", ROOT.parent / "rewards" / ADDONS[args.task],
-                  methods=args.methods.split(","), timesteps=args.timesteps,
-                  seeds=[int(s) for s in args.seeds.split(",")], episodes=args.episodes, out=out, progress=None)
+    res = compare(
+        args.task,
+        RUNS / "priors" / PRIORS[args.task] / "model.zip",
+        ROOT.parent / "rewards" / ADDONS[args.task],
+        methods=args.methods.split(","),
+        timesteps=args.timesteps,
+        seeds=[int(s) for s in args.seeds.split(",")],
+        episodes=args.episodes,
+        out=out,
+        progress=None,
+    )
     dest = RESULTS / f"compare-{args.task}"
     dest.mkdir(parents=True, exist_ok=True)
     for key, path in res.get("files", {}).items():
         if str(path).endswith(".png"):
             shutil.copy(path, dest / f"{key}.png")
     md = (out / "results.md").read_text()
-    pics = "\n".join(f"![{k}](compare-{args.task}/{k}.png)" for k, p in res.get("files", {}).items()
-                     if str(p).endswith(".png"))
+    pics = "\n".join(
+        f"![{k}](compare-{args.task}/{k}.png)"
+        for k, p in res.get("files", {}).items()
+        if str(p).endswith(".png")
+    )
     (RESULTS / f"compare-{args.task}.md").write_text(
-        md + f"\n\nReproduce: `.venv/bin/python benchmarks/compare.py --task {args.task} --timesteps {args.timesteps} "
-        f"--seeds {args.seeds}`\n\n{pics}\n")
+        md
+        + f"\n\nReproduce: `.venv/bin/python benchmarks/compare.py --task {args.task} --timesteps {args.timesteps} "
+        f"--seeds {args.seeds}`\n\n{pics}\n"
+    )
     print(md)
 
 

@@ -57,11 +57,25 @@ def residual_part(dqn_steps: int, sac_steps: int, repeats: int) -> dict:
     prior = pr._prior(cp, SoftDQN, hp, RUNS / "perf" / "cartpole_prior.zip")
 
     def sb3_dqn():
-        return DQN("MlpPolicy", make_vec_env(cp, cp_addon, channel="addon", seed=0), seed=0, device="cpu", **kw)
+        return DQN(
+            "MlpPolicy",
+            make_vec_env(cp, cp_addon, channel="addon", seed=0),
+            seed=0,
+            device="cpu",
+            **kw,
+        )
 
     def residual_dqn():
-        return ResidualSoftDQN("MlpPolicy", make_vec_env(cp, cp_addon, channel="addon", seed=0), prior=prior,
-                               omega_prime=1.0, alpha_hat=1.0, seed=0, device="cpu", **kw)
+        return ResidualSoftDQN(
+            "MlpPolicy",
+            make_vec_env(cp, cp_addon, channel="addon", seed=0),
+            prior=prior,
+            omega_prime=1.0,
+            alpha_hat=1.0,
+            seed=0,
+            device="cpu",
+            **kw,
+        )
 
     mc = get_task("mountaincar")
     mc_addon = load_addon(str(REWARDS / "mountaincar_no_negative.py"), mc)
@@ -71,16 +85,37 @@ def residual_part(dqn_steps: int, sac_steps: int, repeats: int) -> dict:
     skw_res = {k: v for k, v in skw.items() if k != "ent_coef"}
 
     def sb3_sac():
-        return SAC("MlpPolicy", make_vec_env(mc, mc_addon, channel="addon", seed=0), seed=0, device="cpu", **skw)
+        return SAC(
+            "MlpPolicy",
+            make_vec_env(mc, mc_addon, channel="addon", seed=0),
+            seed=0,
+            device="cpu",
+            **skw,
+        )
 
     def residual_sac():
-        return ResidualSAC("MlpPolicy", make_vec_env(mc, mc_addon, channel="addon", seed=0), prior=sprior,
-                           omega_prime=0.1, alpha_hat=0.1, seed=0, device="cpu", **skw_res)
+        return ResidualSAC(
+            "MlpPolicy",
+            make_vec_env(mc, mc_addon, channel="addon", seed=0),
+            prior=sprior,
+            omega_prime=0.1,
+            alpha_hat=0.1,
+            seed=0,
+            device="cpu",
+            **skw_res,
+        )
 
-    return {"rows": [
-        pr._compare("CartPole: residual soft DQN / SB3 DQN", sb3_dqn, residual_dqn, dqn_steps, repeats),
-        pr._compare("MountainCar: residual SAC / SB3 SAC", sb3_sac, residual_sac, sac_steps, repeats),
-    ], "repeats": repeats}
+    return {
+        "rows": [
+            pr._compare(
+                "CartPole: residual soft DQN / SB3 DQN", sb3_dqn, residual_dqn, dqn_steps, repeats
+            ),
+            pr._compare(
+                "MountainCar: residual SAC / SB3 SAC", sb3_sac, residual_sac, sac_steps, repeats
+            ),
+        ],
+        "repeats": repeats,
+    }
 
 
 def eval_part(episodes: int) -> dict:
@@ -97,18 +132,31 @@ def eval_part(episodes: int) -> dict:
     ours_steps = int(sum(e["length"] for e in r["episodes"]))
     ours_total = np.array([e["total_return"] for e in r["episodes"]])
     wall, rewards, lengths = es.sb3_eval(model, task, addon, episodes, 1)
-    return {"episodes": episodes, "model": how,
-            "evaluate_wall_s": r["wall_time_s"], "evaluate_steps": ours_steps, "evaluate_mean": float(ours_total.mean()),
-            "sb3_wall_s": wall, "sb3_steps": int(lengths.sum()), "sb3_mean": float(rewards.mean()),
-            "speedup": wall / r["wall_time_s"],
-            "us_per_step": (1e6 * r["wall_time_s"] / ours_steps, 1e6 * wall / lengths.sum())}
+    return {
+        "episodes": episodes,
+        "model": how,
+        "evaluate_wall_s": r["wall_time_s"],
+        "evaluate_steps": ours_steps,
+        "evaluate_mean": float(ours_total.mean()),
+        "sb3_wall_s": wall,
+        "sb3_steps": int(lengths.sum()),
+        "sb3_mean": float(rewards.mean()),
+        "speedup": wall / r["wall_time_s"],
+        "us_per_step": (1e6 * r["wall_time_s"] / ours_steps, 1e6 * wall / lengths.sum()),
+    }
 
 
 def plan_part(iterations, decisions) -> dict:
     import plan_speed
 
-    return plan_speed.run(iterations, decisions, horizon=6, seed=0, out_md=None,
-                          out_json=RUNS / "perf" / "plan_speed_perf.json")
+    return plan_speed.run(
+        iterations,
+        decisions,
+        horizon=6,
+        seed=0,
+        out_md=None,
+        out_json=RUNS / "perf" / "plan_speed_perf.json",
+    )
 
 
 def report(res: dict) -> str:
@@ -125,13 +173,17 @@ def report(res: dict) -> str:
     ]
     if "residual" in res:
         for r in res["residual"]["rows"]:
-            lines.append(f"| {r['name']} (step time) | {r['steps']} steps x {res['residual']['repeats']} repeats, "
-                         f"median | {r['base'] * 1e3:.3f} ms | {r['res'] * 1e3:.3f} ms | **{r['ratio']:.3f}** | <= 1.15 |")
+            lines.append(
+                f"| {r['name']} (step time) | {r['steps']} steps x {res['residual']['repeats']} repeats, "
+                f"median | {r['base'] * 1e3:.3f} ms | {r['res'] * 1e3:.3f} ms | **{r['ratio']:.3f}** | <= 1.15 |"
+            )
     if "eval" in res:
         e = res["eval"]
-        lines.append(f"| CartPole eval: SB3 evaluate_policy (1 env) / rq evaluate (16 envs), wall time | "
-                     f"{e['episodes']} episodes | {e['sb3_wall_s']:.2f} s | {e['evaluate_wall_s']:.2f} s | "
-                     f"**{e['speedup']:.1f}x** faster | >= 4x |")
+        lines.append(
+            f"| CartPole eval: SB3 evaluate_policy (1 env) / rq evaluate (16 envs), wall time | "
+            f"{e['episodes']} episodes | {e['sb3_wall_s']:.2f} s | {e['evaluate_wall_s']:.2f} s | "
+            f"**{e['speedup']:.1f}x** faster | >= 4x |"
+        )
     if "plan" in res:
         for row in res["plan"]["rows"]:
             sp = row["speedup_same_obs_setting"]
@@ -140,14 +192,20 @@ def report(res: dict) -> str:
                 f"| highway-fast planning, {row['iterations']} it, H {row['horizon']}: naive / snapshot, CPU time "
                 f"| {row['decisions']} decision(s) | {row['naive']['cpu_seconds']:.1f} s | "
                 f"{row['snapshot']['cpu_seconds']:.1f} s | **{sp['with rollout obs']:.2f}x** "
-                f"({best:.2f}x without rollout observations) | >= 2x |")
+                f"({best:.2f}x without rollout observations) | >= 2x |"
+            )
             lines.append(
                 f"| highway-fast planning, {row['iterations']} it: share of planning time outside env steps "
-                f"| | | {100 * row['snapshot']['outside_env_share']:.1f}% | | <= 20% |")
-    lines += ["", "Planning rows: the same tree is built by both planners (checked); \"without rollout "
-              "observations\" is the snapshot planner with `rollout_observations=False` vs the plain naive "
-              "planner. Raw numbers: `benchmarks/runs/perf/perf.json`. Regenerate this page from them: "
-              "`python benchmarks/perf.py --report-only`.", ""]
+                f"| | | {100 * row['snapshot']['outside_env_share']:.1f}% | | <= 20% |"
+            )
+    lines += [
+        "",
+        'Planning rows: the same tree is built by both planners (checked); "without rollout '
+        'observations" is the snapshot planner with `rollout_observations=False` vs the plain naive '
+        "planner. Raw numbers: `benchmarks/runs/perf/perf.json`. Regenerate this page from them: "
+        "`python benchmarks/perf.py --report-only`.",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -160,7 +218,9 @@ def main() -> None:
     ap.add_argument("--eval-episodes", type=int, default=100)
     ap.add_argument("--plan-iterations", default="50,150")
     ap.add_argument("--plan-decisions", default="2,1")
-    ap.add_argument("--report-only", action="store_true", help="rewrite perf.md from runs/perf/perf.json")
+    ap.add_argument(
+        "--report-only", action="store_true", help="rewrite perf.md from runs/perf/perf.json"
+    )
     args = ap.parse_args()
     if args.report_only:
         from common import load_json

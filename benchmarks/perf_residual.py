@@ -60,13 +60,35 @@ def main() -> None:
     prior = _prior(cp, SoftDQN, hp, RUNS / "perf" / "cartpole_prior.zip")
 
     def sb3_dqn():
-        return DQN("MlpPolicy", make_vec_env(cp, cp_addon, channel="addon", seed=0), seed=0, device="cpu", **kw)
+        return DQN(
+            "MlpPolicy",
+            make_vec_env(cp, cp_addon, channel="addon", seed=0),
+            seed=0,
+            device="cpu",
+            **kw,
+        )
 
     def residual_dqn():
-        return ResidualSoftDQN("MlpPolicy", make_vec_env(cp, cp_addon, channel="addon", seed=0), prior=prior,
-                               omega_prime=1.0, alpha_hat=1.0, seed=0, device="cpu", **kw)
+        return ResidualSoftDQN(
+            "MlpPolicy",
+            make_vec_env(cp, cp_addon, channel="addon", seed=0),
+            prior=prior,
+            omega_prime=1.0,
+            alpha_hat=1.0,
+            seed=0,
+            device="cpu",
+            **kw,
+        )
 
-    rows.append(_compare("CartPole: residual soft DQN / SB3 DQN", sb3_dqn, residual_dqn, args.dqn_steps, args.repeats))
+    rows.append(
+        _compare(
+            "CartPole: residual soft DQN / SB3 DQN",
+            sb3_dqn,
+            residual_dqn,
+            args.dqn_steps,
+            args.repeats,
+        )
+    )
 
     mc = get_task("mountaincar")
     mc_addon = load_addon("rewards/mountaincar_no_negative.py", mc)
@@ -76,21 +98,49 @@ def main() -> None:
     kw_res = {k: v for k, v in kw.items() if k != "ent_coef"}
 
     def sb3_sac():
-        return SAC("MlpPolicy", make_vec_env(mc, mc_addon, channel="addon", seed=0), seed=0, device="cpu", **kw)
+        return SAC(
+            "MlpPolicy",
+            make_vec_env(mc, mc_addon, channel="addon", seed=0),
+            seed=0,
+            device="cpu",
+            **kw,
+        )
 
     def residual_sac():
-        return ResidualSAC("MlpPolicy", make_vec_env(mc, mc_addon, channel="addon", seed=0), prior=sprior,
-                           omega_prime=0.1, alpha_hat=0.1, seed=0, device="cpu", **kw_res)
+        return ResidualSAC(
+            "MlpPolicy",
+            make_vec_env(mc, mc_addon, channel="addon", seed=0),
+            prior=sprior,
+            omega_prime=0.1,
+            alpha_hat=0.1,
+            seed=0,
+            device="cpu",
+            **kw_res,
+        )
 
-    rows.append(_compare("MountainCar: residual SAC / SB3 SAC", sb3_sac, residual_sac, args.sac_steps, args.repeats))
-    lines = ["# Residual vs vanilla step time (issue 4)", "",
-             "Same hyperparameters (task YAMLs), same seeds, interleaved repeats in one run, 1 torch thread, "
-             "this 2-core CPU machine. Time per env step includes env stepping, acting and training.", "",
-             "| comparison | steps | vanilla ms/step (median) | residual ms/step (median) | ratio | target |",
-             "|---|---|---|---|---|---|"]
+    rows.append(
+        _compare(
+            "MountainCar: residual SAC / SB3 SAC",
+            sb3_sac,
+            residual_sac,
+            args.sac_steps,
+            args.repeats,
+        )
+    )
+    lines = [
+        "# Residual vs vanilla step time (issue 4)",
+        "",
+        "Same hyperparameters (task YAMLs), same seeds, interleaved repeats in one run, 1 torch thread, "
+        "this 2-core CPU machine. Time per env step includes env stepping, acting and training.",
+        "",
+        "| comparison | steps | vanilla ms/step (median) | residual ms/step (median) | ratio | target |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['name']} | {r['steps']} | {r['base']*1e3:.3f} | {r['res']*1e3:.3f} | "
-                     f"**{r['ratio']:.3f}** | <= 1.15 |")
+        lines.append(
+            f"| {r['name']} | {r['steps']} | {r['base'] * 1e3:.3f} | {r['res'] * 1e3:.3f} | "
+            f"**{r['ratio']:.3f}** | <= 1.15 |"
+        )
     lines += ["", "Reproduce: `.venv/bin/python benchmarks/perf_residual.py`"]
     atomic_write_text(RESULTS / "perf_residual.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
@@ -101,7 +151,10 @@ def _compare(name, base, res, steps, repeats):
     for _ in range(repeats):
         tb.append(time_learn(base, steps))
         tr.append(time_learn(res, steps))
-        print(f"{name}: vanilla {tb[-1]*1e3:.3f} ms/step, residual {tr[-1]*1e3:.3f} ms/step", flush=True)
+        print(
+            f"{name}: vanilla {tb[-1] * 1e3:.3f} ms/step, residual {tr[-1] * 1e3:.3f} ms/step",
+            flush=True,
+        )
     b, r = statistics.median(tb), statistics.median(tr)
     return {"name": name, "steps": steps, "base": b, "res": r, "ratio": r / b}
 

@@ -47,25 +47,48 @@ HIGHWAY_ADDON = ROOT.parent / "rewards" / "highway_right_lane.yaml"
 
 
 def planner_settings(args) -> dict:
-    return {"iterations": args.iterations, "horizon": args.horizon, "omega_prime": 1.0, "alpha_hat": 1.0,
-            "epsilon": 1.0, "max_steps": args.max_steps}
+    return {
+        "iterations": args.iterations,
+        "horizon": args.horizon,
+        "omega_prime": 1.0,
+        "alpha_hat": 1.0,
+        "epsilon": 1.0,
+        "max_steps": args.max_steps,
+    }
 
 
 def pilot(task, prior, addon, s: dict, steps: int, episodes: int) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
-    rec = plan_episodes(task, prior, addon, episodes=1, seed=SEED + 999, iterations=s["iterations"],
-                        horizon=s["horizon"], omega_prime=s["omega_prime"], alpha_hat=s["alpha_hat"],
-                        epsilon=s["epsilon"], max_steps=steps)[0]
+    rec = plan_episodes(
+        task,
+        prior,
+        addon,
+        episodes=1,
+        seed=SEED + 999,
+        iterations=s["iterations"],
+        horizon=s["horizon"],
+        omega_prime=s["omega_prime"],
+        alpha_hat=s["alpha_hat"],
+        epsilon=s["epsilon"],
+        max_steps=steps,
+    )[0]
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     per_episode = min(s["max_steps"] or 500, 500)
-    out = {"decisions": rec["decisions"], "wall_s": wall, "cpu_s": cpu,
-           "decisions_per_second": rec["decisions"] / wall, "env_steps_per_decision": rec["env_steps_per_decision"],
-           "outside_env_share": rec["outside_env_share"],
-           "estimated_cpu_s": cpu / rec["decisions"] * per_episode * episodes}
-    print(f"pilot: {rec['decisions']} decisions in {wall:.1f} s wall / {cpu:.1f} s CPU, "
-          f"{out['decisions_per_second']:.1f} decisions/s, {rec['env_steps_per_decision']:.0f} env steps/decision; "
-          f"full run ~{out['estimated_cpu_s'] / 60:.1f} min CPU (at most {episodes} x {per_episode} decisions)",
-          flush=True)
+    out = {
+        "decisions": rec["decisions"],
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "decisions_per_second": rec["decisions"] / wall,
+        "env_steps_per_decision": rec["env_steps_per_decision"],
+        "outside_env_share": rec["outside_env_share"],
+        "estimated_cpu_s": cpu / rec["decisions"] * per_episode * episodes,
+    }
+    print(
+        f"pilot: {rec['decisions']} decisions in {wall:.1f} s wall / {cpu:.1f} s CPU, "
+        f"{out['decisions_per_second']:.1f} decisions/s, {rec['env_steps_per_decision']:.0f} env steps/decision; "
+        f"full run ~{out['estimated_cpu_s'] / 60:.1f} min CPU (at most {episodes} x {per_episode} decisions)",
+        flush=True,
+    )
     return out
 
 
@@ -77,9 +100,17 @@ def diagnose(task, prior, addon, s: dict, decisions: int) -> dict:
     sim = make_env(task, addon, channel="addon", monitor=False)
     obs, _ = real.reset(seed=SEED)
     sim.reset(seed=SEED)
-    planner = ResidualMENTS(prior, 2, iterations=s["iterations"], horizon=s["horizon"],
-                            omega_prime=s["omega_prime"], alpha_hat=s["alpha_hat"], epsilon=s["epsilon"],
-                            gamma=float(prior.model.gamma), rng=np.random.default_rng([SEED, 0]))
+    planner = ResidualMENTS(
+        prior,
+        2,
+        iterations=s["iterations"],
+        horizon=s["horizon"],
+        omega_prime=s["omega_prime"],
+        alpha_hat=s["alpha_hat"],
+        epsilon=s["epsilon"],
+        gamma=float(prior.model.gamma),
+        rng=np.random.default_rng([SEED, 0]),
+    )
     q_gap, lp_gap, differs = [], [], []
     for _ in range(decisions):
         root = planner.search(sim, obs, state=snapshot(real))
@@ -92,10 +123,15 @@ def diagnose(task, prior, addon, s: dict, decisions: int) -> dict:
         if term or trunc:
             break
     q_gap, lp_gap = np.array(q_gap), np.array(lp_gap)
-    out = {"decisions": len(q_gap), "q_gap_median": float(np.median(q_gap)), "q_gap_p90": float(np.quantile(q_gap, 0.9)),
-           "logpi_gap_median": float(np.median(lp_gap)), "logpi_gap_p10": float(np.quantile(lp_gap, 0.1)),
-           "share_q_gap_exceeds_logpi_gap": float(np.mean(q_gap > lp_gap)),
-           "share_action_differs": float(np.mean(differs))}
+    out = {
+        "decisions": len(q_gap),
+        "q_gap_median": float(np.median(q_gap)),
+        "q_gap_p90": float(np.quantile(q_gap, 0.9)),
+        "logpi_gap_median": float(np.median(lp_gap)),
+        "logpi_gap_p10": float(np.quantile(lp_gap, 0.1)),
+        "share_q_gap_exceeds_logpi_gap": float(np.mean(q_gap > lp_gap)),
+        "share_action_differs": float(np.mean(differs)),
+    }
     print(f"diagnosis: {out}", flush=True)
     return out
 
@@ -109,23 +145,40 @@ def planner_records(task, prior, addon, s: dict, episodes: int, path) -> dict:
         if str(i) in state["records"]:
             continue
         t0, c0 = time.perf_counter(), time.process_time()
-        rec = plan_episodes(task, prior, addon, episodes=1, seed=SEED + i, iterations=s["iterations"],
-                            horizon=s["horizon"], omega_prime=s["omega_prime"], alpha_hat=s["alpha_hat"],
-                            epsilon=s["epsilon"], max_steps=s["max_steps"])[0]
+        rec = plan_episodes(
+            task,
+            prior,
+            addon,
+            episodes=1,
+            seed=SEED + i,
+            iterations=s["iterations"],
+            horizon=s["horizon"],
+            omega_prime=s["omega_prime"],
+            alpha_hat=s["alpha_hat"],
+            epsilon=s["epsilon"],
+            max_steps=s["max_steps"],
+        )[0]
         rec["episode_wall_s"] = time.perf_counter() - t0
         rec["episode_cpu_s"] = time.process_time() - c0
         state["records"][str(i)] = rec
         atomic_write_json(path, state)
-        print(f"planner episode {i}: length {rec['length']}, |x| {rec['abs_x']:.3f}, success {rec['success']}, "
-              f"{rec['episode_wall_s']:.0f} s wall / {rec['episode_cpu_s']:.0f} s CPU", flush=True)
+        print(
+            f"planner episode {i}: length {rec['length']}, |x| {rec['abs_x']:.3f}, success {rec['success']}, "
+            f"{rec['episode_wall_s']:.0f} s wall / {rec['episode_cpu_s']:.0f} s CPU",
+            flush=True,
+        )
     return state
 
 
-def prior_records(task, model_path, addon, episodes: int, max_steps: int | None) -> tuple[list, float]:
+def prior_records(
+    task, model_path, addon, episodes: int, max_steps: int | None
+) -> tuple[list, float]:
     """The prior alone on the same seeds: ``evaluate`` (or the same cut as the planner)."""
     t0 = time.perf_counter()
     if max_steps is None or max_steps >= 500:
-        res = evaluate(str(model_path), task, addon, episodes=episodes, seed=SEED, deterministic=True)
+        res = evaluate(
+            str(model_path), task, addon, episodes=episodes, seed=SEED, deterministic=True
+        )
         return res["episodes"], time.perf_counter() - t0
     prior = load_prior(model_path, task)
     records = []
@@ -160,7 +213,11 @@ def report(res: dict) -> str:
     s, p, d = res["settings"], res["pilot"], res["diagnosis"]
     plan = [res["planner"][str(i)] for i in range(res["episodes"])]
     prior = res["prior"]
-    cut = f", episodes cut at {s['max_steps']} steps (prior on the same cut)" if s["max_steps"] else ""
+    cut = (
+        f", episodes cut at {s['max_steps']} steps (prior on the same cut)"
+        if s["max_steps"]
+        else ""
+    )
     diff = np.array([a["abs_x"] - b["abs_x"] for a, b in zip(plan, prior, strict=True)])
     se = diff.std(ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else float("nan")
     ratio = np.mean([r["abs_x"] for r in plan]) / np.mean([r["abs_x"] for r in prior])
@@ -225,17 +282,28 @@ def report(res: dict) -> str:
         ]
     else:
         h = res["highway"]
-        lines += [f"Prior `{HIGHWAY_PRIOR.relative_to(ROOT.parent)}`, {h['episodes']} episodes, "
-                  f"{h['iterations']} iterations, horizon {h['horizon']}, wall {h['wall_s']:.0f} s.", "",
-                  "| policy | success | lane | basic return | add-on return |", "|---|---:|---:|---:|---:|"]
+        lines += [
+            f"Prior `{HIGHWAY_PRIOR.relative_to(ROOT.parent)}`, {h['episodes']} episodes, "
+            f"{h['iterations']} iterations, horizon {h['horizon']}, wall {h['wall_s']:.0f} s.",
+            "",
+            "| policy | success | lane | basic return | add-on return |",
+            "|---|---:|---:|---:|---:|",
+        ]
         for name in ("prior", "planner"):
             recs = h[name]
             succ = np.mean([r["success"] for r in recs])
-            lines.append(f"| {name} | {100 * succ:.0f}% | {_ms(r['lane'] for r in recs)} | "
-                         f"{_ms(r['basic_return'] for r in recs)} | {_ms(r['addon_return'] for r in recs)} |")
-    lines += ["", f"Reproduce: `.venv/bin/python benchmarks/plan.py --episodes {res['episodes']} --iterations "
-              f"{s['iterations']} --horizon {s['horizon']}" + (f" --max-steps {s['max_steps']}" if s["max_steps"] else "")
-              + "` (resumes from the per-episode json in benchmarks/runs/plan/).", ""]
+            lines.append(
+                f"| {name} | {100 * succ:.0f}% | {_ms(r['lane'] for r in recs)} | "
+                f"{_ms(r['basic_return'] for r in recs)} | {_ms(r['addon_return'] for r in recs)} |"
+            )
+    lines += [
+        "",
+        f"Reproduce: `.venv/bin/python benchmarks/plan.py --episodes {res['episodes']} --iterations "
+        f"{s['iterations']} --horizon {s['horizon']}"
+        + (f" --max-steps {s['max_steps']}" if s["max_steps"] else "")
+        + "` (resumes from the per-episode json in benchmarks/runs/plan/).",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -246,11 +314,27 @@ def highway(args) -> dict | None:
     addon = load_addon(str(HIGHWAY_ADDON), task)
     prior = load_prior(HIGHWAY_PRIOR, task)
     t0 = time.perf_counter()
-    planned = plan_episodes(task, prior, addon, episodes=args.highway_episodes, seed=SEED,
-                            iterations=args.highway_iterations, horizon=6, rollout_observations=False)
-    base = evaluate(str(HIGHWAY_PRIOR), task, addon, episodes=args.highway_episodes, seed=SEED)["episodes"]
-    return {"episodes": args.highway_episodes, "iterations": args.highway_iterations, "horizon": 6,
-            "planner": planned, "prior": base, "wall_s": time.perf_counter() - t0}
+    planned = plan_episodes(
+        task,
+        prior,
+        addon,
+        episodes=args.highway_episodes,
+        seed=SEED,
+        iterations=args.highway_iterations,
+        horizon=6,
+        rollout_observations=False,
+    )
+    base = evaluate(str(HIGHWAY_PRIOR), task, addon, episodes=args.highway_episodes, seed=SEED)[
+        "episodes"
+    ]
+    return {
+        "episodes": args.highway_episodes,
+        "iterations": args.highway_iterations,
+        "horizon": 6,
+        "planner": planned,
+        "prior": base,
+        "wall_s": time.perf_counter() - t0,
+    }
 
 
 def main() -> None:
@@ -273,12 +357,24 @@ def main() -> None:
     p = pilot(task, prior, addon, s, args.pilot_steps, args.episodes)
     if args.pilot_only:
         return
-    name = f"cartpole_it{s['iterations']}_h{s['horizon']}" + (f"_cut{s['max_steps']}" if s["max_steps"] else "")
+    name = f"cartpole_it{s['iterations']}_h{s['horizon']}" + (
+        f"_cut{s['max_steps']}" if s["max_steps"] else ""
+    )
     state = planner_records(task, prior, addon, s, args.episodes, RUNS / "plan" / f"{name}.json")
-    prior_recs, prior_wall = prior_records(task, CARTPOLE_PRIOR, addon, args.episodes, s["max_steps"])
+    prior_recs, prior_wall = prior_records(
+        task, CARTPOLE_PRIOR, addon, args.episodes, s["max_steps"]
+    )
     diagnosis = diagnose(task, prior, addon, s, args.diagnose_decisions)
-    res = {"settings": s, "episodes": args.episodes, "pilot": p, "diagnosis": diagnosis, "planner": state["records"],
-           "prior": prior_recs, "prior_wall_s": prior_wall, "highway": highway(args)}
+    res = {
+        "settings": s,
+        "episodes": args.episodes,
+        "pilot": p,
+        "diagnosis": diagnosis,
+        "planner": state["records"],
+        "prior": prior_recs,
+        "prior_wall_s": prior_wall,
+        "highway": highway(args),
+    }
     atomic_write_json(RUNS / "plan" / f"{name}_result.json", res)
     text = report(res)
     atomic_write_text(RESULTS / "plan.md", text)

@@ -62,7 +62,9 @@ VARIANTS = (  # name, planner class, rollout_observations
 
 def get_prior(task):
     if TRAINED_PRIOR.exists():
-        return load_prior(TRAINED_PRIOR, task), f"trained soft-DQN prior `{TRAINED_PRIOR.relative_to(ROOT.parent)}`"
+        return load_prior(
+            TRAINED_PRIOR, task
+        ), f"trained soft-DQN prior `{TRAINED_PRIOR.relative_to(ROOT.parent)}`"
     if not UNTRAINED_PRIOR.exists():
         from rqcli.algos.soft_dqn import SoftDQN
 
@@ -98,11 +100,20 @@ def check_unobserved_steps(task, addon, steps: int = 12) -> dict:
         assert ia["rq_features"] == ib["rq_features"]
         if ta or tra:
             break
-    np.testing.assert_array_equal(a.unwrapped.observation_type.observe(), b.unwrapped.observation_type.observe())
+    np.testing.assert_array_equal(
+        a.unwrapped.observation_type.observe(), b.unwrapped.observation_type.observe()
+    )
     assert unobserved_steps_problem(b) is None
     # refusals: an expression reading next_obs, a Python add-on
-    reads_obs = AddOn("reads_obs", Path("reads_obs.yaml"), "yaml", task.name, "", lambda *x: 0.0,
-                      expression="next_obs[0][1]")
+    reads_obs = AddOn(
+        "reads_obs",
+        Path("reads_obs.yaml"),
+        "yaml",
+        task.name,
+        "",
+        lambda *x: 0.0,
+        expression="next_obs[0][1]",
+    )
     python = AddOn("py", Path("py.py"), "python", task.name, "", lambda *x: 0.0)
     refused = {}
     for ad in (reads_obs, python):
@@ -116,8 +127,12 @@ def check_unobserved_steps(task, addon, steps: int = 12) -> dict:
             raise AssertionError("the planner should refuse rollout_observations=False here")
         except RQError:
             pass
-    return {"steps_checked": steps, "step_ms": 1e3 * t_obs / steps, "unobserved_step_ms": 1e3 * t_unobs / steps,
-            "refused": refused}
+    return {
+        "steps_checked": steps,
+        "step_ms": 1e3 * t_obs / steps,
+        "unobserved_step_ms": 1e3 * t_unobs / steps,
+        "refused": refused,
+    }
 
 
 class _Uniform:
@@ -142,8 +157,15 @@ def measure(task, addon, prior, iterations: int, horizon: int, decisions: int, s
         roots = {}
         for k in range(len(VARIANTS)):  # a rotating order: load changes hit every variant alike
             name, cls, observe = VARIANTS[(k + d) % len(VARIANTS)]
-            planner = cls(prior, 5, iterations=iterations, horizon=horizon, gamma=gamma,
-                          rng=np.random.default_rng([seed, d]), rollout_observations=observe)
+            planner = cls(
+                prior,
+                5,
+                iterations=iterations,
+                horizon=horizon,
+                gamma=gamma,
+                rng=np.random.default_rng([seed, d]),
+                rollout_observations=observe,
+            )
             t0, c0 = time.perf_counter(), time.process_time()
             if cls is NaivePlanner:
                 root = planner.search(real, obs)
@@ -154,11 +176,16 @@ def measure(task, addon, prior, iterations: int, horizon: int, decisions: int, s
             cpu[name] += time.process_time() - c0
             stats[name].add(planner.stats)
             roots[name] = (root.q.copy(), root.n.copy(), action)
-            print(f"  it={iterations} decision {d}: {name:26s} {planner.stats.total_time:6.2f} s, "
-                  f"{planner.stats.env_steps} env steps", flush=True)
+            print(
+                f"  it={iterations} decision {d}: {name:26s} {planner.stats.total_time:6.2f} s, "
+                f"{planner.stats.env_steps} env steps",
+                flush=True,
+            )
         q0, n0, a0 = roots["snapshot"]
         for name, (q, n, a) in roots.items():
-            assert np.array_equal(q, q0) and np.array_equal(n, n0) and a == a0, f"{name}: different tree"
+            assert np.array_equal(q, q0) and np.array_equal(n, n0) and a == a0, (
+                f"{name}: different tree"
+            )
         obs, _, terminated, truncated, _ = real.step(a0)
         if terminated or truncated:
             obs, _ = real.reset(seed=seed + 1000 + d)
@@ -188,9 +215,15 @@ def measure(task, addon, prior, iterations: int, horizon: int, decisions: int, s
     return out
 
 
-def run(iterations=(50, 150), decisions=(4, 2), horizon: int = 6, seed: int = 0,
-        out_md: Path | None = RESULTS / "plan_speed.md", heading: str = "#",
-        out_json: Path = RUNS / "plan" / "plan_speed.json") -> dict:
+def run(
+    iterations=(50, 150),
+    decisions=(4, 2),
+    horizon: int = 6,
+    seed: int = 0,
+    out_md: Path | None = RESULTS / "plan_speed.md",
+    heading: str = "#",
+    out_json: Path = RUNS / "plan" / "plan_speed.json",
+) -> dict:
     """Measure and write ``out_md`` (None: don't) and ``out_json``; return the results."""
     torch.set_num_threads(1)
     task = get_task(TASK)
@@ -199,11 +232,22 @@ def run(iterations=(50, 150), decisions=(4, 2), horizon: int = 6, seed: int = 0,
     t_start = time.perf_counter()
     check = check_unobserved_steps(task, addon)
     print(f"step_unobserved check passed: {check}", flush=True)
-    rows = [measure(task, addon, prior, it, horizon, dec, seed) for it, dec in zip(iterations, decisions, strict=True)]
+    rows = [
+        measure(task, addon, prior, it, horizon, dec, seed)
+        for it, dec in zip(iterations, decisions, strict=True)
+    ]
     wall = time.perf_counter() - t_start
-    result = {"task": TASK, "vehicles_count": int(task.config["vehicles_count"]), "addon": str(ADDON.name),
-              "prior": prior_text, "seed": seed, "check": check, "rows": rows, "wall_time_s": wall,
-              "load_average_at_end": os.getloadavg()}
+    result = {
+        "task": TASK,
+        "vehicles_count": int(task.config["vehicles_count"]),
+        "addon": str(ADDON.name),
+        "prior": prior_text,
+        "seed": seed,
+        "check": check,
+        "rows": rows,
+        "wall_time_s": wall,
+        "load_average_at_end": os.getloadavg(),
+    }
     atomic_write_json(out_json, result)
     text = report(result, heading)
     if out_md is not None:
@@ -245,7 +289,9 @@ def report(r: dict, h: str = "#") -> str:
     lines += ["", "Speed ratio, naive CPU time / snapshot CPU time (target >= 2x):", ""]
     for row in r["rows"]:
         sp = row["speedup_same_obs_setting"]
-        steps_ratio = row["naive"]["env_steps_per_decision"] / row["snapshot"]["env_steps_per_decision"]
+        steps_ratio = (
+            row["naive"]["env_steps_per_decision"] / row["snapshot"]["env_steps_per_decision"]
+        )
         best = row["snapshot, no rollout obs"]["speedup_vs_naive"]
         lines.append(
             f"- {row['iterations']} iterations, horizon {row['horizon']}: **{sp['with rollout obs']:.2f}x** "
@@ -283,7 +329,9 @@ def report(r: dict, h: str = "#") -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", default="50,150", help="comma-separated iteration counts")
-    ap.add_argument("--decisions", default="4,2", help="measured decisions for each iteration count")
+    ap.add_argument(
+        "--decisions", default="4,2", help="measured decisions for each iteration count"
+    )
     ap.add_argument("--horizon", type=int, default=6)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()

@@ -28,8 +28,12 @@ GAIL = [  # name, task, expert stage, timesteps
     ("cartpole-gail", "cartpole", "cartpole-soft-dqn", 100_000),
     ("mountaincar-gail", "mountaincar", "mountaincar-sac", 100_000),
 ]
-TARGETS = {"cartpole-soft-dqn": "success >= 95%", "mountaincar-sac": "success 100%",
-           "cartpole-gail": ">= 90% of expert success", "mountaincar-gail": ">= 90% of expert success"}
+TARGETS = {
+    "cartpole-soft-dqn": "success >= 95%",
+    "mountaincar-sac": "success 100%",
+    "cartpole-gail": ">= 90% of expert success",
+    "mountaincar-gail": ">= 90% of expert success",
+}
 
 
 def model_path(name: str):
@@ -39,8 +43,12 @@ def model_path(name: str):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--only", default="")
-    ap.add_argument("--gail-demo-episodes", type=int, default=None,
-                    help="default: appendix Table 3 (CartPole 1000, MountainCar 10000)")
+    ap.add_argument(
+        "--gail-demo-episodes",
+        type=int,
+        default=None,
+        help="default: appendix Table 3 (CartPole 1000, MountainCar 10000)",
+    )
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -61,8 +69,17 @@ def main() -> None:
                     import shutil
 
                     shutil.rmtree(run_dir)
-                r = train_prior(task, algo, timesteps=steps, seed=args.seed, out=run_dir, eval_episodes=0,
-                                progress=False, checkpoint_every=10_000, command=["benchmarks/priors.py", name])
+                r = train_prior(
+                    task,
+                    algo,
+                    timesteps=steps,
+                    seed=args.seed,
+                    out=run_dir,
+                    eval_episodes=0,
+                    progress=False,
+                    checkpoint_every=10_000,
+                    command=["benchmarks/priors.py", name],
+                )
             results.setdefault(name, {})["train_wall_time_s"] = round(time.time() - t0, 1)
             results[name]["timesteps"] = int(r.metrics["timesteps"])
         _evaluate(results, name, task, args)
@@ -75,9 +92,17 @@ def main() -> None:
         if not model_path(name).exists():
             t0 = time.time()
             hp = {"demo_episodes": args.gail_demo_episodes} if args.gail_demo_episodes else None
-            r = train_gail(task, expert=model_path(expert), timesteps=steps, seed=args.seed,
-                           out=model_path(name).parent, hp=hp, eval_episodes=0, progress=False,
-                           command=["benchmarks/priors.py", name])
+            r = train_gail(
+                task,
+                expert=model_path(expert),
+                timesteps=steps,
+                seed=args.seed,
+                out=model_path(name).parent,
+                hp=hp,
+                eval_episodes=0,
+                progress=False,
+                command=["benchmarks/priors.py", name],
+            )
             results.setdefault(name, {})["train_wall_time_s"] = round(time.time() - t0, 1)
             results[name]["timesteps"] = int(r.metrics["timesteps"])
             results[name]["demo_stats"] = r.metrics["demo_stats"]
@@ -106,23 +131,32 @@ def _evaluate(results, name, task, args) -> None:
 
 
 def write_markdown(results) -> None:
-    lines = ["# Priors (issue 3)", "",
-             "Trained by `benchmarks/priors.py` on this 2-core CPU machine; evaluated on the **basic** reward over "
-             "200 deterministic episodes (seeds 1000000 + i).", "",
-             "| prior | steps | success | basic return | metric | train wall time | target |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Priors (issue 3)",
+        "",
+        "Trained by `benchmarks/priors.py` on this 2-core CPU machine; evaluated on the **basic** reward over "
+        "200 deterministic episodes (seeds 1000000 + i).",
+        "",
+        "| prior | steps | success | basic return | metric | train wall time | target |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for name, entry in results.items():
         ev = entry.get("eval")
         if not ev:
             continue
         metric = "abs_x" if "abs_x" in ev else "n_neg" if "n_neg" in ev else None
         mtxt = f"{metric} {fmt(ev.get(metric), 3)}" if metric else "-"
-        lines.append(f"| {name} | {entry.get('timesteps', '-')} | {pct(ev['success_rate'])} | {fmt(ev['basic_return'])} | "
-                     f"{mtxt} | {entry.get('train_wall_time_s', '-')} s | {TARGETS.get(name, '')} |")
+        lines.append(
+            f"| {name} | {entry.get('timesteps', '-')} | {pct(ev['success_rate'])} | {fmt(ev['basic_return'])} | "
+            f"{mtxt} | {entry.get('train_wall_time_s', '-')} s | {TARGETS.get(name, '')} |"
+        )
     for name, entry in results.items():
         if "demo_stats" in entry:
             d = entry["demo_stats"]
-            lines.append(f"\n{name}: demonstrations {d['episodes']} episodes / {d['transitions']} transitions "
-                         f"(mean basic return {d['mean_return']:.2f}).")
+            lines.append(
+                f"\n{name}: demonstrations {d['episodes']} episodes / {d['transitions']} transitions "
+                f"(mean basic return {d['mean_return']:.2f})."
+            )
     atomic_write_text(RESULTS / "priors.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -23,47 +23,179 @@ from rqcli.io_utils import atomic_write_text
 from rqcli.tasks import get_task
 from rqcli.training import train_prior
 
-PRIOR_ALGO = {"cartpole": "soft-dqn", "mountaincar": "sac", "highway": "soft-dqn", "highway-fast": "soft-dqn",
-              "parking": "sac", "hopper": "sac", "ant": "sac", "humanoid": "sac"}
-PAPER_STEPS = {"cartpole": 100_000, "mountaincar": 100_000, "highway": 500_000, "highway-fast": 500_000,
-               "parking": 800_000, "hopper": 1_000_000, "ant": 1_000_000, "humanoid": 2_000_000}
-PAPER_DEMOS = {"cartpole": 1000, "mountaincar": 10000, "highway": 1000, "highway-fast": 1000, "parking": 10000,
-               "hopper": 1000, "ant": 1000, "humanoid": 1000}
+PRIOR_ALGO = {
+    "cartpole": "soft-dqn",
+    "mountaincar": "sac",
+    "highway": "soft-dqn",
+    "highway-fast": "soft-dqn",
+    "parking": "sac",
+    "hopper": "sac",
+    "ant": "sac",
+    "humanoid": "sac",
+}
+PAPER_STEPS = {
+    "cartpole": 100_000,
+    "mountaincar": 100_000,
+    "highway": 500_000,
+    "highway-fast": 500_000,
+    "parking": 800_000,
+    "hopper": 1_000_000,
+    "ant": 1_000_000,
+    "humanoid": 2_000_000,
+}
+PAPER_DEMOS = {
+    "cartpole": 1000,
+    "mountaincar": 10000,
+    "highway": 1000,
+    "highway-fast": 1000,
+    "parking": 10000,
+    "hopper": 1000,
+    "ant": 1000,
+    "humanoid": 1000,
+}
 # appendix Table 6 (Mountain Car, Parking) and Table 7 (MuJoCo): method -> {column: "mean ± std"}
 PAPER = {
     "mountaincar": {
-        "RL greedy": {"success": "100%", "basic": "95.59 ± 0.51", "metric": "39.47 ± 0.77", "addon": "-3.95 ± 0.08"},
-        "RL residual": {"success": "100%", "basic": "95.61 ± 0.43", "metric": "37.90 ± 0.75", "addon": "-3.79 ± 0.07"},
-        "IL greedy": {"success": "100%", "basic": "93.96 ± 0.08", "metric": "46.10 ± 1.53", "addon": "-4.61 ± 0.15"},
-        "IL residual": {"success": "100%", "basic": "94.41 ± 0.06", "metric": "41.08 ± 1.01", "addon": "-4.11 ± 0.10"},
+        "RL greedy": {
+            "success": "100%",
+            "basic": "95.59 ± 0.51",
+            "metric": "39.47 ± 0.77",
+            "addon": "-3.95 ± 0.08",
+        },
+        "RL residual": {
+            "success": "100%",
+            "basic": "95.61 ± 0.43",
+            "metric": "37.90 ± 0.75",
+            "addon": "-3.79 ± 0.07",
+        },
+        "IL greedy": {
+            "success": "100%",
+            "basic": "93.96 ± 0.08",
+            "metric": "46.10 ± 1.53",
+            "addon": "-4.61 ± 0.15",
+        },
+        "IL residual": {
+            "success": "100%",
+            "basic": "94.41 ± 0.06",
+            "metric": "41.08 ± 1.01",
+            "addon": "-4.11 ± 0.10",
+        },
     },
     "parking": {
-        "RL greedy": {"success": "84.07%", "basic": "-7.38 ± 2.90", "metric": "70.39%", "addon": "-0.26 ± 0.64"},
-        "RL residual": {"success": "98.73%", "basic": "-7.60 ± 3.07", "metric": "96.09%", "addon": "-0.03 ± 0.20"},
-        "IL greedy": {"success": "69.06%", "basic": "-7.63 ± 4.96", "metric": "48.79%", "addon": "-0.49 ± 0.87"},
-        "IL residual": {"success": "83.59%", "basic": "-7.93 ± 4.84", "metric": "66.07%", "addon": "-0.32 ± 0.73"},
+        "RL greedy": {
+            "success": "84.07%",
+            "basic": "-7.38 ± 2.90",
+            "metric": "70.39%",
+            "addon": "-0.26 ± 0.64",
+        },
+        "RL residual": {
+            "success": "98.73%",
+            "basic": "-7.60 ± 3.07",
+            "metric": "96.09%",
+            "addon": "-0.03 ± 0.20",
+        },
+        "IL greedy": {
+            "success": "69.06%",
+            "basic": "-7.63 ± 4.96",
+            "metric": "48.79%",
+            "addon": "-0.49 ± 0.87",
+        },
+        "IL residual": {
+            "success": "83.59%",
+            "basic": "-7.93 ± 4.84",
+            "metric": "66.07%",
+            "addon": "-0.32 ± 0.73",
+        },
     },
     "hopper": {
-        "RL prior": {"total": "4439.13 ± 805.73", "basic": "3217.66 ± 568.79", "metric": "1.33 ± 0.01", "addon": "1221.47 ± 237.53"},
-        "RL greedy": {"total": "4661.77 ± 14.30", "basic": "3266.62 ± 14.39", "metric": "1.40 ± 0.00", "addon": "1395.15 ± 4.35"},
-        "RL residual": {"total": "4798.23 ± 21.92", "basic": "3428.70 ± 18.62", "metric": "1.37 ± 0.00", "addon": "1369.52 ± 4.49"},
-        "RL full": {"total": "4698.78 ± 7.23", "basic": "3242.15 ± 5.71", "metric": "1.46 ± 0.00", "addon": "1456.63 ± 4.83"},
+        "RL prior": {
+            "total": "4439.13 ± 805.73",
+            "basic": "3217.66 ± 568.79",
+            "metric": "1.33 ± 0.01",
+            "addon": "1221.47 ± 237.53",
+        },
+        "RL greedy": {
+            "total": "4661.77 ± 14.30",
+            "basic": "3266.62 ± 14.39",
+            "metric": "1.40 ± 0.00",
+            "addon": "1395.15 ± 4.35",
+        },
+        "RL residual": {
+            "total": "4798.23 ± 21.92",
+            "basic": "3428.70 ± 18.62",
+            "metric": "1.37 ± 0.00",
+            "addon": "1369.52 ± 4.49",
+        },
+        "RL full": {
+            "total": "4698.78 ± 7.23",
+            "basic": "3242.15 ± 5.71",
+            "metric": "1.46 ± 0.00",
+            "addon": "1456.63 ± 4.83",
+        },
     },
     "ant": {
-        "RL prior": {"total": "5586.71 ± 1098.17", "basic": "5527.94 ± 1075.61", "metric": "0.06 ± 0.14", "addon": "58.77 ± 135.27"},
-        "RL greedy": {"total": "6373.46 ± 689.80", "basic": "2528.59 ± 350.13", "metric": "3.86 ± 0.32", "addon": "3844.87 ± 355.00"},
-        "RL residual": {"total": "6913.15 ± 587.86", "basic": "3080.87 ± 284.93", "metric": "3.86 ± 0.11", "addon": "3832.28 ± 324.68"},
-        "RL full": {"total": "6642.35 ± 1607.73", "basic": "3546.07 ± 858.64", "metric": "3.27 ± 0.49", "addon": "3096.29 ± 761.58"},
+        "RL prior": {
+            "total": "5586.71 ± 1098.17",
+            "basic": "5527.94 ± 1075.61",
+            "metric": "0.06 ± 0.14",
+            "addon": "58.77 ± 135.27",
+        },
+        "RL greedy": {
+            "total": "6373.46 ± 689.80",
+            "basic": "2528.59 ± 350.13",
+            "metric": "3.86 ± 0.32",
+            "addon": "3844.87 ± 355.00",
+        },
+        "RL residual": {
+            "total": "6913.15 ± 587.86",
+            "basic": "3080.87 ± 284.93",
+            "metric": "3.86 ± 0.11",
+            "addon": "3832.28 ± 324.68",
+        },
+        "RL full": {
+            "total": "6642.35 ± 1607.73",
+            "basic": "3546.07 ± 858.64",
+            "metric": "3.27 ± 0.49",
+            "addon": "3096.29 ± 761.58",
+        },
     },
     "humanoid": {
-        "RL prior": {"total": "5514.65 ± 59.25", "basic": "5472.68 ± 32.19", "metric": "0.04 ± 0.08", "addon": "41.97 ± 79.92"},
-        "RL greedy": {"total": "6209.65 ± 1660.55", "basic": "4513.35 ± 1186.40", "metric": "1.74 ± 0.33", "addon": "1696.30 ± 474.79"},
-        "RL residual": {"total": "6126.81 ± 18.73", "basic": "5363.79 ± 17.21", "metric": "0.76 ± 0.01", "addon": "763.02 ± 9.79"},
-        "RL full": {"total": "5771.79 ± 273.83", "basic": "5403.25 ± 257.07", "metric": "0.37 ± 0.01", "addon": "368.55 ± 19.85"},
+        "RL prior": {
+            "total": "5514.65 ± 59.25",
+            "basic": "5472.68 ± 32.19",
+            "metric": "0.04 ± 0.08",
+            "addon": "41.97 ± 79.92",
+        },
+        "RL greedy": {
+            "total": "6209.65 ± 1660.55",
+            "basic": "4513.35 ± 1186.40",
+            "metric": "1.74 ± 0.33",
+            "addon": "1696.30 ± 474.79",
+        },
+        "RL residual": {
+            "total": "6126.81 ± 18.73",
+            "basic": "5363.79 ± 17.21",
+            "metric": "0.76 ± 0.01",
+            "addon": "763.02 ± 9.79",
+        },
+        "RL full": {
+            "total": "5771.79 ± 273.83",
+            "basic": "5403.25 ± 257.07",
+            "metric": "0.37 ± 0.01",
+            "addon": "368.55 ± 19.85",
+        },
     },
 }
-METRIC = {"cartpole": "abs_x", "mountaincar": "n_neg", "highway": "lane", "highway-fast": "lane",
-          "parking": "no_violation", "hopper": "z", "ant": "v_y", "humanoid": "v_y"}
+METRIC = {
+    "cartpole": "abs_x",
+    "mountaincar": "n_neg",
+    "highway": "lane",
+    "highway-fast": "lane",
+    "parking": "no_violation",
+    "hopper": "z",
+    "ant": "v_y",
+    "humanoid": "v_y",
+}
 
 
 def main() -> None:
@@ -83,35 +215,71 @@ def main() -> None:
     rl_prior = root / "prior-rl" / "model.zip"
     if not rl_prior.exists():
         t0 = time.time()
-        train_prior(task, PRIOR_ALGO[task.name], timesteps=steps, seed=0, out=rl_prior.parent, eval_episodes=0)
+        train_prior(
+            task,
+            PRIOR_ALGO[task.name],
+            timesteps=steps,
+            seed=0,
+            out=rl_prior.parent,
+            eval_episodes=0,
+        )
         times["RL prior"] = time.time() - t0
     priors = {"RL": rl_prior}
     if not args.no_gail:
         il_prior = root / "prior-gail" / "model.zip"
         if not il_prior.exists():
             t0 = time.time()
-            train_gail(task, expert=rl_prior, timesteps=steps, seed=0, out=il_prior.parent,
-                       hp={"demo_episodes": max(PAPER_DEMOS[task.name] // div, 10)}, eval_episodes=0)
+            train_gail(
+                task,
+                expert=rl_prior,
+                timesteps=steps,
+                seed=0,
+                out=il_prior.parent,
+                hp={"demo_episodes": max(PAPER_DEMOS[task.name] // div, 10)},
+                eval_episodes=0,
+            )
             times["GAIL prior"] = time.time() - t0
         priors["IL"] = il_prior
     tables = {}
     for kind, prior in priors.items():
-        methods = ("prior", "residual", "greedy", "full") if kind == "RL" else ("prior", "residual", "greedy")
+        methods = (
+            ("prior", "residual", "greedy", "full")
+            if kind == "RL"
+            else ("prior", "residual", "greedy")
+        )
         t0 = time.time()
-        compare(task, prior, task.default_addon_path, methods=methods, timesteps=steps, seeds=seeds,
-                episodes=args.episodes, out=root / f"compare-{kind}", progress=True)
+        compare(
+            task,
+            prior,
+            task.default_addon_path,
+            methods=methods,
+            timesteps=steps,
+            seeds=seeds,
+            episodes=args.episodes,
+            out=root / f"compare-{kind}",
+            progress=True,
+        )
         times[f"{kind} compare"] = time.time() - t0
         tables[kind] = (root / f"compare-{kind}" / "results.md").read_text()
-    lines = [f"# Reproduction: {task.name} ({args.budget} budget)", "",
-             f"Budget used: {steps} env steps for every prior and every trained method (paper: "
-             f"{PAPER_STEPS[task.name]}), seeds {seeds}, {args.episodes} evaluation episodes. "
-             "This 2-core CPU machine.", ""]
+    lines = [
+        f"# Reproduction: {task.name} ({args.budget} budget)",
+        "",
+        f"Budget used: {steps} env steps for every prior and every trained method (paper: "
+        f"{PAPER_STEPS[task.name]}), seeds {seeds}, {args.episodes} evaluation episodes. "
+        "This 2-core CPU machine.",
+        "",
+    ]
     for kind, table in tables.items():
         lines += [f"## Ours, {kind} prior", "", table, ""]
     if task.name in PAPER:
-        lines += ["## The paper's numbers (appendix Table 6/7)", "", f"metric column: `{METRIC[task.name]}`", "",
-                  "| policy | " + " | ".join(next(iter(PAPER[task.name].values()))) + " |",
-                  "|---|" + "---|" * len(next(iter(PAPER[task.name].values())))]
+        lines += [
+            "## The paper's numbers (appendix Table 6/7)",
+            "",
+            f"metric column: `{METRIC[task.name]}`",
+            "",
+            "| policy | " + " | ".join(next(iter(PAPER[task.name].values()))) + " |",
+            "|---|" + "---|" * len(next(iter(PAPER[task.name].values()))),
+        ]
         for name, row in PAPER[task.name].items():
             lines.append(f"| {name} | " + " | ".join(row.values()) + " |")
     lines += ["", "## Wall time", ""] + [f"- {k}: {v:.0f} s" for k, v in times.items()]

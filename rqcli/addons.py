@@ -108,7 +108,9 @@ def _check_task(p: Path, declared: str | None, task: Task | None) -> Task | None
         return get_task(declared) if declared else None
     # compatible when the declared task computes the same features (e.g. highway / highway-fast)
     if declared and get_task(declared).features is not task.features:
-        raise AddonError(f"add-on {p} is written for task '{declared}', not '{task.name}'; pick the matching add-on or task")
+        raise AddonError(
+            f"add-on {p} is written for task '{declared}', not '{task.name}'; pick the matching add-on or task"
+        )
     return task
 
 
@@ -123,7 +125,9 @@ def _load_yaml(p: Path, task: Task | None) -> AddOn:
         raise AddonError(f"add-on {p} must be a YAML mapping with 'name' and 'expression'")
     unknown = set(data) - {"name", "task", "env", "expression", "description"}
     if unknown:
-        raise AddonError(f"add-on {p}: unknown keys {sorted(unknown)}; allowed: name, task, expression, description")
+        raise AddonError(
+            f"add-on {p}: unknown keys {sorted(unknown)}; allowed: name, task, expression, description"
+        )
     if "expression" not in data:
         raise AddonError(f"add-on {p} has no 'expression'; e.g. expression: -abs(x) / 2.4")
     expression = data["expression"]
@@ -163,7 +167,9 @@ def _load_python(p: Path, task: Task | None) -> AddOn:
         raise AddonError(f"importing add-on {p} failed: {type(exc).__name__}: {exc}") from None
     func = getattr(module, "addon_reward", None)
     if not callable(func):
-        raise AddonError(f"add-on {p} must define addon_reward(obs, action, next_obs, info) -> float")
+        raise AddonError(
+            f"add-on {p} must define addon_reward(obs, action, next_obs, info) -> float"
+        )
     task = _check_task(p, getattr(module, "TASK", None), task)
 
     def fn(obs, action, next_obs, info, features):
@@ -179,12 +185,20 @@ def _load_python(p: Path, task: Task | None) -> AddOn:
         path=p,
         kind="python",
         task=task.name if task else None,
-        description=str(getattr(module, "DESCRIPTION", (module.__doc__ or "").strip().splitlines()[0] if module.__doc__ else "")),
+        description=str(
+            getattr(
+                module,
+                "DESCRIPTION",
+                (module.__doc__ or "").strip().splitlines()[0] if module.__doc__ else "",
+            )
+        ),
         _fn=fn,
     )
 
 
-def check_addon(path: str | Path, task: Task | str | None = None, steps: int = 200, seed: int = 0) -> dict:
+def check_addon(
+    path: str | Path, task: Task | str | None = None, steps: int = 200, seed: int = 0
+) -> dict:
     """Load an add-on and run it on a short random rollout; per-step min/mean/max of each channel."""
     from rqcli.channels import make_env
 

@@ -24,7 +24,9 @@ from rqcli.algos.soft_dqn import SoftDQN
 class _PriorDQN(PriorCarrier, SoftDQN):
     """Soft DQN at temperature alpha_hat that also carries a frozen prior."""
 
-    def __init__(self, policy, env, prior=None, omega_prime: float = 1.0, alpha_hat: float = 1.0, **kwargs):
+    def __init__(
+        self, policy, env, prior=None, omega_prime: float = 1.0, alpha_hat: float = 1.0, **kwargs
+    ):
         self.prior = prior
         self.omega_prime, self.alpha_hat = float(omega_prime), float(alpha_hat)
         super().__init__(policy, env, alpha=alpha_hat, **kwargs)
@@ -73,7 +75,9 @@ class KLRewardDQN(_PriorDQN):
 
 
 class _PriorSAC(PriorCarrier, HookedSAC):
-    def __init__(self, policy, env, prior=None, omega_prime: float = 1.0, alpha_hat="auto", **kwargs):
+    def __init__(
+        self, policy, env, prior=None, omega_prime: float = 1.0, alpha_hat="auto", **kwargs
+    ):
         self.prior = prior
         self.omega_prime = float(omega_prime)
         self.rq_algo = type(self).rq_algo
@@ -113,13 +117,18 @@ class KLRewardSAC(_PriorSAC):
         mean, log_std, kw = self.actor.get_action_dist_params(obs)
         dist = self.actor.action_dist.proba_distribution(mean, log_std, **kw)
         log_cur = dist.log_prob(th.clamp(act, -1 + 1e-6, 1 - 1e-6)).reshape(-1, 1)
-        return super().td_target(replay_data, discounts, ent_coef) - self.omega_prime * (log_cur - self._log_pi(obs, act))
+        return super().td_target(replay_data, discounts, ent_coef) - self.omega_prime * (
+            log_cur - self._log_pi(obs, act)
+        )
 
 
 BASELINE_CLASSES = {
-    "greedy-dqn": GreedyDQN, "greedy-sac": GreedySAC,
-    "likelihood-dqn": LikelihoodRewardDQN, "likelihood-sac": LikelihoodRewardSAC,
-    "kl-dqn": KLRewardDQN, "kl-sac": KLRewardSAC,
+    "greedy-dqn": GreedyDQN,
+    "greedy-sac": GreedySAC,
+    "likelihood-dqn": LikelihoodRewardDQN,
+    "likelihood-sac": LikelihoodRewardSAC,
+    "kl-dqn": KLRewardDQN,
+    "kl-sac": KLRewardSAC,
 }
 METHOD_ALGOS = {  # method -> (discrete algo, continuous algo)
     "residual": ("residual-dqn", "residual-sac"),

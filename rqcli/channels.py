@@ -41,11 +41,17 @@ class RewardChannels(gym.Wrapper, gym.utils.RecordConstructorArgs):
         task = get_task(task) if isinstance(task, str) else task
         addon = load_addon(addon, task) if isinstance(addon, str) else addon
         gym.utils.RecordConstructorArgs.__init__(
-            self, task=task.name, addon=str(addon.path) if addon else None, channel=channel, omega=omega
+            self,
+            task=task.name,
+            addon=str(addon.path) if addon else None,
+            channel=channel,
+            omega=omega,
         )
         gym.Wrapper.__init__(self, env)
         if channel not in CHANNELS:
-            raise RQError(f"unknown reward channel '{channel}'; choose one of {', '.join(CHANNELS)}")
+            raise RQError(
+                f"unknown reward channel '{channel}'; choose one of {', '.join(CHANNELS)}"
+            )
         if channel in ("addon", "total") and addon is None:
             raise RQError(f"the '{channel}' channel needs an add-on reward (--addon FILE)")
         self.task, self.addon, self.channel, self.omega = task, addon, channel, float(omega)
@@ -65,7 +71,9 @@ class RewardChannels(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def step(self, action):
         next_obs, env_reward, terminated, truncated, info = self.env.step(action)
-        features = self.task.features(self.env.unwrapped, self._obs, action, next_obs, env_reward, info)
+        features = self.task.features(
+            self.env.unwrapped, self._obs, action, next_obs, env_reward, info
+        )
         basic = float(self.task.basic(features, env_reward))
         addon = self.addon(self._obs, action, next_obs, info, features) if self.addon else 0.0
         # total = omega * r + r_R
@@ -87,7 +95,9 @@ class RewardChannels(gym.Wrapper, gym.utils.RecordConstructorArgs):
             info["rq_episode"] = self.episode_summary(terminated, truncated, features, info)
         return next_obs, values[self.channel], terminated, truncated, info
 
-    def episode_summary(self, terminated: bool, truncated: bool, features: dict, info: dict) -> dict:
+    def episode_summary(
+        self, terminated: bool, truncated: bool, features: dict, info: dict
+    ) -> dict:
         n = max(self._length, 1)
         out: dict[str, Any] = {
             "basic_return": self._sums["basic"],
@@ -97,8 +107,14 @@ class RewardChannels(gym.Wrapper, gym.utils.RecordConstructorArgs):
         }
         for m in self.task.metrics:
             acc = self._metric_acc[m.name]
-            out[m.name] = acc / n if m.reduce == "mean" else (1.0 - acc if m.reduce == "none" else acc)
-        success = self.task.success(terminated, truncated, self._length, features, info) if self.task.success else None
+            out[m.name] = (
+                acc / n if m.reduce == "mean" else (1.0 - acc if m.reduce == "none" else acc)
+            )
+        success = (
+            self.task.success(terminated, truncated, self._length, features, info)
+            if self.task.success
+            else None
+        )
         out["success"] = None if success is None else float(bool(success))
         return out
 

@@ -49,11 +49,26 @@ def envs(as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = 
         _print_json(rows)
         return
     table = Table(title="rq tasks (any gymnasium id also works as --task / --env)")
-    for col in ("task", "env id", "actions", "basic reward r", "default add-on r_R", "metrics", "success"):
+    for col in (
+        "task",
+        "env id",
+        "actions",
+        "basic reward r",
+        "default add-on r_R",
+        "metrics",
+        "success",
+    ):
         table.add_column(col)
     for r in rows:
-        cells = (r["task"], r["env_id"], r["action_space"], r["basic_reward"], r["default_addon"],
-                 ", ".join(r["metrics"]), r["success"])
+        cells = (
+            r["task"],
+            r["env_id"],
+            r["action_space"],
+            r["basic_reward"],
+            r["default_addon"],
+            ", ".join(r["metrics"]),
+            r["success"],
+        )
         table.add_row(*(escape(c) for c in cells))
     console.print(table)
 
@@ -61,7 +76,9 @@ def envs(as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = 
 @addon_app.command("check")
 def addon_check(
     file: Annotated[Path, typer.Argument(help="Add-on reward file (.yaml or .py).")],
-    task: Annotated[str | None, typer.Option("--task", "--env", help="Task name or gymnasium id.")] = None,
+    task: Annotated[
+        str | None, typer.Option("--task", "--env", help="Task name or gymnasium id.")
+    ] = None,
     steps: Annotated[int, typer.Option(help="Random-rollout steps.")] = 200,
     seed: Annotated[int, typer.Option(help="Seed of the rollout.")] = 0,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
@@ -73,8 +90,10 @@ def addon_check(
     if as_json:
         _print_json(result)
         return
-    console.print(f"[bold]{result['addon']}[/] ({result['kind']}: {result['definition']}) on task "
-                  f"[bold]{result['task']}[/], {steps} random steps, {result['episodes_finished']} episodes finished")
+    console.print(
+        f"[bold]{result['addon']}[/] ({result['kind']}: {result['definition']}) on task "
+        f"[bold]{result['task']}[/], {steps} random steps, {result['episodes_finished']} episodes finished"
+    )
     table = Table()
     for col in ("channel", "min", "mean", "max"):
         table.add_column(col, justify="right" if col != "channel" else "left")
@@ -84,28 +103,50 @@ def addon_check(
     console.print("[green]no errors found[/]")
 
 
-
 def _list_opt(values: list[str] | None) -> list[str]:
     return list(values or [])
 
 
 @app.command("train-prior")
 def train_prior_cmd(
-    task: Annotated[str, typer.Option("--task", "--env", help="Task name (rq envs) or gymnasium id.")] = "cartpole",
-    algo: Annotated[str, typer.Option(help="soft-dqn, dqn, ppo, a2c, sac, td3 (RL priors).")] = "soft-dqn",
+    task: Annotated[
+        str, typer.Option("--task", "--env", help="Task name (rq envs) or gymnasium id.")
+    ] = "cartpole",
+    algo: Annotated[
+        str, typer.Option(help="soft-dqn, dqn, ppo, a2c, sac, td3 (RL priors).")
+    ] = "soft-dqn",
     method: Annotated[str, typer.Option(help="rl, gail or bc.")] = "rl",
     expert: Annotated[Path | None, typer.Option(help="Expert zip to imitate (gail/bc).")] = None,
-    demos: Annotated[Path | None, typer.Option(help="Demonstrations made by `rq demos` (gail/bc).")] = None,
-    demo_episodes: Annotated[int | None, typer.Option(help="Expert episodes to roll out (default: appendix Table 3).")] = None,
-    gen_algo: Annotated[str | None, typer.Option(help="GAIL generator with --demos: soft-dqn, sac or ppo.")] = None,
-    timesteps: Annotated[int | None, typer.Option(help="Env steps (default: the task's hyperparameters).")] = None,
+    demos: Annotated[
+        Path | None, typer.Option(help="Demonstrations made by `rq demos` (gail/bc).")
+    ] = None,
+    demo_episodes: Annotated[
+        int | None, typer.Option(help="Expert episodes to roll out (default: appendix Table 3).")
+    ] = None,
+    gen_algo: Annotated[
+        str | None, typer.Option(help="GAIL generator with --demos: soft-dqn, sac or ppo.")
+    ] = None,
+    timesteps: Annotated[
+        int | None, typer.Option(help="Env steps (default: the task's hyperparameters).")
+    ] = None,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
-    out: Annotated[Path | None, typer.Option(help="Run directory (default runs/<task>/<algo>_<seed>).")] = None,
-    hp: Annotated[list[str] | None, typer.Option("--hp", help="Override a hyperparameter: key=value (repeatable).")] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Run directory (default runs/<task>/<algo>_<seed>).")
+    ] = None,
+    hp: Annotated[
+        list[str] | None,
+        typer.Option("--hp", help="Override a hyperparameter: key=value (repeatable)."),
+    ] = None,
     config: Annotated[Path | None, typer.Option(help="YAML file of hyperparameters.")] = None,
-    checkpoint_every: Annotated[int | None, typer.Option(help="Save model + replay buffer every N steps.")] = None,
-    resume: Annotated[Path | None, typer.Option(help="Continue an interrupted run directory.")] = None,
-    eval_episodes: Annotated[int, typer.Option(help="Episodes of the final evaluation in metrics.json.")] = 20,
+    checkpoint_every: Annotated[
+        int | None, typer.Option(help="Save model + replay buffer every N steps.")
+    ] = None,
+    resume: Annotated[
+        Path | None, typer.Option(help="Continue an interrupted run directory.")
+    ] = None,
+    eval_episodes: Annotated[
+        int, typer.Option(help="Episodes of the final evaluation in metrics.json.")
+    ] = 20,
     as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")] = False,
 ) -> None:
     """Train a prior on the task's basic reward (RL, or GAIL/BC from an expert)."""
@@ -116,16 +157,44 @@ def train_prior_cmd(
     if resume is not None:
         result = training.resume(resume, progress=progress, eval_episodes=eval_episodes)
     elif method == "rl":
-        result = training.train_prior(task, algo, timesteps=timesteps, seed=seed, out=out, hp=overrides,
-                                      config_file=config, checkpoint_every=checkpoint_every,
-                                      eval_episodes=eval_episodes, progress=progress)
+        result = training.train_prior(
+            task,
+            algo,
+            timesteps=timesteps,
+            seed=seed,
+            out=out,
+            hp=overrides,
+            config_file=config,
+            checkpoint_every=checkpoint_every,
+            eval_episodes=eval_episodes,
+            progress=progress,
+        )
     elif method == "gail":
-        result = imitation_priors.train_gail(task, expert=expert, demos=demos, timesteps=timesteps, seed=seed,
-                                             out=out, hp=overrides, config_file=config, gen_algo=gen_algo,
-                                             progress=progress, eval_episodes=eval_episodes)
+        result = imitation_priors.train_gail(
+            task,
+            expert=expert,
+            demos=demos,
+            timesteps=timesteps,
+            seed=seed,
+            out=out,
+            hp=overrides,
+            config_file=config,
+            gen_algo=gen_algo,
+            progress=progress,
+            eval_episodes=eval_episodes,
+        )
     elif method == "bc":
-        result = imitation_priors.train_bc(task, expert=expert, demos=demos, seed=seed, out=out, hp=overrides,
-                                           config_file=config, progress=progress, eval_episodes=eval_episodes)
+        result = imitation_priors.train_bc(
+            task,
+            expert=expert,
+            demos=demos,
+            seed=seed,
+            out=out,
+            hp=overrides,
+            config_file=config,
+            progress=progress,
+            eval_episodes=eval_episodes,
+        )
     else:
         raise RQError(f"unknown --method '{method}'; choose rl, gail or bc")
     _report_run(result, as_json)
@@ -144,7 +213,9 @@ def training_overrides(hp: list[str] | None, demo_episodes: int | None) -> dict:
 
 def _report_run(result, as_json: bool) -> None:
     if as_json:
-        _print_json({"run_dir": str(result.run_dir), "model": str(result.model_path), **result.metrics})
+        _print_json(
+            {"run_dir": str(result.run_dir), "model": str(result.model_path), **result.metrics}
+        )
         return
     console.print(f"[green]saved[/] {result.model_path}  ({result.wall_time_s:.0f} s)")
     ev = result.metrics.get("eval")
@@ -159,9 +230,13 @@ def demos(
     expert: Annotated[Path, typer.Argument(help="Expert zip.")],
     task: Annotated[str, typer.Option("--task", "--env", help="Task name or gymnasium id.")],
     episodes: Annotated[int, typer.Option(help="Episodes to record.")] = 100,
-    out: Annotated[Path, typer.Option(help="Output (imitation's dataset format, a directory).")] = Path("demos"),
+    out: Annotated[
+        Path, typer.Option(help="Output (imitation's dataset format, a directory).")
+    ] = Path("demos"),
     seed: Annotated[int, typer.Option(help="Seed of the rollouts.")] = 0,
-    stochastic: Annotated[bool, typer.Option(help="Sample the expert's actions instead of its mode.")] = False,
+    stochastic: Annotated[
+        bool, typer.Option(help="Sample the expert's actions instead of its mode.")
+    ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """Roll out an expert and save demonstrations in imitation's format."""
@@ -172,9 +247,10 @@ def demos(
     if as_json:
         _print_json(stats)
     else:
-        console.print(f"[green]saved[/] {stats['episodes']} episodes, {stats['transitions']} transitions "
-                      f"(mean basic return {stats['mean_return']:.2f}) to {out}")
-
+        console.print(
+            f"[green]saved[/] {stats['episodes']} episodes, {stats['transitions']} transitions "
+            f"(mean basic return {stats['mean_return']:.2f}) to {out}"
+        )
 
 
 def _number_or_auto(value: str | None, flag: str):
@@ -188,23 +264,53 @@ def _number_or_auto(value: str | None, flag: str):
 
 @app.command()
 def customize(
-    prior: Annotated[Path, typer.Argument(help="Prior zip (any SB3 algorithm; rq priors carry their temperature).")],
+    prior: Annotated[
+        Path,
+        typer.Argument(help="Prior zip (any SB3 algorithm; rq priors carry their temperature)."),
+    ],
     addon: Annotated[Path, typer.Option(help="Add-on reward file (.yaml or .py).")],
-    task: Annotated[str | None, typer.Option("--task", "--env", help="Task or gymnasium id (default: the prior's).")] = None,
-    omega_prime: Annotated[str | None, typer.Option(help="Weight of log pi (omega * alpha), a number or 'auto'.")] = None,
-    alpha_hat: Annotated[str | None, typer.Option(help="Temperature of the customized policy ('auto' for SAC).")] = None,
-    timesteps: Annotated[int | None, typer.Option(help="Env steps (default: the prior's budget).")] = None,
+    task: Annotated[
+        str | None,
+        typer.Option("--task", "--env", help="Task or gymnasium id (default: the prior's)."),
+    ] = None,
+    omega_prime: Annotated[
+        str | None, typer.Option(help="Weight of log pi (omega * alpha), a number or 'auto'.")
+    ] = None,
+    alpha_hat: Annotated[
+        str | None, typer.Option(help="Temperature of the customized policy ('auto' for SAC).")
+    ] = None,
+    timesteps: Annotated[
+        int | None, typer.Option(help="Env steps (default: the prior's budget).")
+    ] = None,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
-    out: Annotated[Path | None, typer.Option(help="Run directory (default runs/<task>/residual-*_<seed>).")] = None,
-    prior_temperature: Annotated[float | None, typer.Option(help="Boltzmann temperature for a plain DQN prior.")] = None,
-    prior_std: Annotated[float | None, typer.Option(help="Gaussian std for a TD3/DDPG prior (in [-1, 1] units).")] = None,
-    warmstart_steps: Annotated[int | None, typer.Option(help="Steps with omega' scaled up (appendix E.2).")] = None,
-    warmstart_scale: Annotated[float | None, typer.Option(help="The warm-start factor on omega'.")] = None,
-    hp: Annotated[list[str] | None, typer.Option("--hp", help="Override a hyperparameter: key=value.")] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Run directory (default runs/<task>/residual-*_<seed>).")
+    ] = None,
+    prior_temperature: Annotated[
+        float | None, typer.Option(help="Boltzmann temperature for a plain DQN prior.")
+    ] = None,
+    prior_std: Annotated[
+        float | None, typer.Option(help="Gaussian std for a TD3/DDPG prior (in [-1, 1] units).")
+    ] = None,
+    warmstart_steps: Annotated[
+        int | None, typer.Option(help="Steps with omega' scaled up (appendix E.2).")
+    ] = None,
+    warmstart_scale: Annotated[
+        float | None, typer.Option(help="The warm-start factor on omega'.")
+    ] = None,
+    hp: Annotated[
+        list[str] | None, typer.Option("--hp", help="Override a hyperparameter: key=value.")
+    ] = None,
     config: Annotated[Path | None, typer.Option(help="YAML file of hyperparameters.")] = None,
-    checkpoint_every: Annotated[int | None, typer.Option(help="Save model + replay buffer every N steps.")] = None,
-    resume: Annotated[Path | None, typer.Option(help="Continue an interrupted customization run.")] = None,
-    eval_episodes: Annotated[int, typer.Option(help="Episodes of the final evaluation in metrics.json.")] = 20,
+    checkpoint_every: Annotated[
+        int | None, typer.Option(help="Save model + replay buffer every N steps.")
+    ] = None,
+    resume: Annotated[
+        Path | None, typer.Option(help="Continue an interrupted customization run.")
+    ] = None,
+    eval_episodes: Annotated[
+        int, typer.Option(help="Episodes of the final evaluation in metrics.json.")
+    ] = 20,
     as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")] = False,
 ) -> None:
     """Customize a prior to an add-on reward with residual Q-learning (DQN or SAC)."""
@@ -212,7 +318,9 @@ def customize(
     from rqcli import training
 
     if resume is not None:
-        _report_run(training.resume(resume, progress=not as_json, eval_episodes=eval_episodes), as_json)
+        _report_run(
+            training.resume(resume, progress=not as_json, eval_episodes=eval_episodes), as_json
+        )
         return
 
     def show_scale(scale) -> None:
@@ -230,11 +338,24 @@ def customize(
             )
 
     result = lib.customize(
-        prior, addon, task=task, omega_prime=_number_or_auto(omega_prime, "--omega-prime"),
-        alpha_hat=_number_or_auto(alpha_hat, "--alpha-hat"), timesteps=timesteps, seed=seed, out=out, hp=hp,
-        config_file=config, prior_temperature=prior_temperature, prior_std=prior_std,
-        warmstart_steps=warmstart_steps, warmstart_scale=warmstart_scale, checkpoint_every=checkpoint_every,
-        eval_episodes=eval_episodes, progress=not as_json, on_scale=show_scale,
+        prior,
+        addon,
+        task=task,
+        omega_prime=_number_or_auto(omega_prime, "--omega-prime"),
+        alpha_hat=_number_or_auto(alpha_hat, "--alpha-hat"),
+        timesteps=timesteps,
+        seed=seed,
+        out=out,
+        hp=hp,
+        config_file=config,
+        prior_temperature=prior_temperature,
+        prior_std=prior_std,
+        warmstart_steps=warmstart_steps,
+        warmstart_scale=warmstart_scale,
+        checkpoint_every=checkpoint_every,
+        eval_episodes=eval_episodes,
+        progress=not as_json,
+        on_scale=show_scale,
     )
     _report_run(result, as_json)
 
@@ -242,14 +363,25 @@ def customize(
 @app.command("eval")
 def eval_cmd(
     model: Annotated[Path, typer.Argument(help="Any zip rq or SB3 produced.")],
-    task: Annotated[str | None, typer.Option("--task", "--env", help="Task or gymnasium id (default: the run's).")] = None,
-    addon: Annotated[Path | None, typer.Option(help="Add-on reward to score (default: the run's or the task's).")] = None,
+    task: Annotated[
+        str | None,
+        typer.Option("--task", "--env", help="Task or gymnasium id (default: the run's)."),
+    ] = None,
+    addon: Annotated[
+        Path | None, typer.Option(help="Add-on reward to score (default: the run's or the task's).")
+    ] = None,
     episodes: Annotated[int, typer.Option(help="Evaluation episodes.")] = 200,
     seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
     n_envs: Annotated[int | None, typer.Option(help="Parallel envs (default: auto).")] = None,
-    stochastic: Annotated[bool, typer.Option(help="Sample actions instead of the deterministic policy.")] = False,
-    out: Annotated[Path | None, typer.Option(help="Write metrics.json and episodes.csv here.")] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+    stochastic: Annotated[
+        bool, typer.Option(help="Sample actions instead of the deterministic policy.")
+    ] = False,
+    out: Annotated[
+        Path | None, typer.Option(help="Write metrics.json and episodes.csv here.")
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
 ) -> None:
     """Evaluate a policy: basic / add-on / total returns, success and the task's metrics."""
     from rqcli.evaluation import evaluate, summary_table, write_eval_outputs
@@ -257,8 +389,15 @@ def eval_cmd(
     task_obj, addon_obj = resolve_eval_target(model, task, addon)
     if episodes < 1:
         raise RQError("--episodes must be at least 1")
-    result = evaluate(model, task_obj, addon=addon_obj, episodes=episodes, seed=seed, n_envs=n_envs,
-                      deterministic=not stochastic)
+    result = evaluate(
+        model,
+        task_obj,
+        addon=addon_obj,
+        episodes=episodes,
+        seed=seed,
+        n_envs=n_envs,
+        deterministic=not stochastic,
+    )
     if out is not None:
         write_eval_outputs(result, out)
     if as_json:
@@ -291,25 +430,38 @@ def resolve_eval_target(model: Path, task: str | None, addon: Path | None):
     return task_obj, addon_obj
 
 
-
 @app.command()
 def plan(
     task: Annotated[str, typer.Option("--task", "--env", help="Task (discrete actions).")],
     prior: Annotated[Path, typer.Option(help="Prior zip giving log pi.")],
     addon: Annotated[Path | None, typer.Option(help="Add-on reward (default: the task's).")] = None,
-    iterations: Annotated[int, typer.Option(help="Search iterations per decision (paper: 150).")] = 150,
+    iterations: Annotated[
+        int, typer.Option(help="Search iterations per decision (paper: 150).")
+    ] = 150,
     horizon: Annotated[int, typer.Option(help="Planning depth H (paper: 6).")] = 6,
     omega_prime: Annotated[float, typer.Option(help="Weight of log pi (paper: 1).")] = 1.0,
     alpha_hat: Annotated[float, typer.Option(help="Temperature of the customized policy.")] = 1.0,
-    epsilon: Annotated[float, typer.Option(help="Exploration coefficient (paper: 0.1 RL prior, 1 IL prior).")] = 1.0,
+    epsilon: Annotated[
+        float, typer.Option(help="Exploration coefficient (paper: 0.1 RL prior, 1 IL prior).")
+    ] = 1.0,
     gamma: Annotated[float | None, typer.Option(help="Discount (default: the prior's).")] = None,
-    episodes: Annotated[int, typer.Option(help="Episodes to run with the planner in the loop.")] = 10,
+    episodes: Annotated[
+        int, typer.Option(help="Episodes to run with the planner in the loop.")
+    ] = 10,
     seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
     max_steps: Annotated[int | None, typer.Option(help="Cut episodes after N decisions.")] = None,
-    prior_temperature: Annotated[float | None, typer.Option(help="Boltzmann temperature for a plain DQN prior.")] = None,
-    no_prior_in_tree: Annotated[bool, typer.Option(help="Leave log pi out of the tree policy (authors' code).")] = False,
-    out: Annotated[Path | None, typer.Option(help="Write metrics.json and episodes.csv here.")] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+    prior_temperature: Annotated[
+        float | None, typer.Option(help="Boltzmann temperature for a plain DQN prior.")
+    ] = None,
+    no_prior_in_tree: Annotated[
+        bool, typer.Option(help="Leave log pi out of the tree policy (authors' code).")
+    ] = False,
+    out: Annotated[
+        Path | None, typer.Option(help="Write metrics.json and episodes.csv here.")
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
 ) -> None:
     """Zero-shot customization: residual max-entropy MCTS with the simulator as the model."""
     from rqcli.addons import load_addon
@@ -326,9 +478,15 @@ def plan(
     import gymnasium as gym
 
     if not isinstance(task_obj.spaces()[1], gym.spaces.Discrete):
-        raise RQError(f"rq plan needs discrete actions; task '{task_obj.name}' is continuous: use "
-                      f"`rq customize PRIOR.zip --addon FILE --task {task_obj.name}` (residual SAC) instead")
-    addon_obj = load_addon(addon or task_obj.default_addon_path, task_obj) if (addon or task_obj.default_addon) else None
+        raise RQError(
+            f"rq plan needs discrete actions; task '{task_obj.name}' is continuous: use "
+            f"`rq customize PRIOR.zip --addon FILE --task {task_obj.name}` (residual SAC) instead"
+        )
+    addon_obj = (
+        load_addon(addon or task_obj.default_addon_path, task_obj)
+        if (addon or task_obj.default_addon)
+        else None
+    )
     if addon_obj is None:
         raise RQError("rq plan needs an add-on reward: --addon FILE")
     prior_obj = load_prior(prior, task_obj, temperature=prior_temperature)
@@ -337,31 +495,54 @@ def plan(
     total = episodes * (max_steps or task_obj.max_episode_steps)
     with Progress(console=err_console, disable=as_json) as bar:
         tid = bar.add_task(f"planning {task_obj.name} ({iterations} it x H{horizon})", total=total)
-        records = plan_episodes(task_obj, prior_obj, addon_obj, episodes, seed, iterations=iterations,
-                                horizon=horizon, omega_prime=omega_prime, alpha_hat=alpha_hat, epsilon=epsilon,
-                                gamma=gamma, max_steps=max_steps, tree_policy_uses_prior=not no_prior_in_tree,
-                                progress=lambda i, step: bar.update(
-                                    tid, completed=i * (max_steps or task_obj.max_episode_steps) + step))
+        records = plan_episodes(
+            task_obj,
+            prior_obj,
+            addon_obj,
+            episodes,
+            seed,
+            iterations=iterations,
+            horizon=horizon,
+            omega_prime=omega_prime,
+            alpha_hat=alpha_hat,
+            epsilon=epsilon,
+            gamma=gamma,
+            max_steps=max_steps,
+            tree_policy_uses_prior=not no_prior_in_tree,
+            progress=lambda i, step: bar.update(
+                tid, completed=i * (max_steps or task_obj.max_episode_steps) + step
+            ),
+        )
     summary = summarize(records, task_obj)
     for key in ("decisions_per_second", "env_steps_per_decision", "outside_env_share"):
         vals = [r[key] for r in records if r.get(key) is not None]
         summary[key] = float(sum(vals) / len(vals)) if vals else None
-    summary["planner"] = {"iterations": iterations, "horizon": horizon, "omega_prime": omega_prime,
-                          "alpha_hat": alpha_hat, "epsilon": epsilon, "tree_policy_uses_prior": not no_prior_in_tree}
+    summary["planner"] = {
+        "iterations": iterations,
+        "horizon": horizon,
+        "omega_prime": omega_prime,
+        "alpha_hat": alpha_hat,
+        "epsilon": epsilon,
+        "tree_policy_uses_prior": not no_prior_in_tree,
+    }
     if out is not None:
         write_eval_outputs({"summary": summary, "episodes": records}, out)
     if as_json:
         _print_json(summary)
         return
     console.print(summary_table(summary))
-    console.print(f"{summary['decisions_per_second']:.3g} decisions/s, {summary['env_steps_per_decision']:.0f} env "
-                  f"steps per decision, {100 * summary['outside_env_share']:.1f}% of planning time outside env steps")
+    console.print(
+        f"{summary['decisions_per_second']:.3g} decisions/s, {summary['env_steps_per_decision']:.0f} env "
+        f"steps per decision, {100 * summary['outside_env_share']:.1f}% of planning time outside env steps"
+    )
 
 
 @app.command()
 def render(
     model: Annotated[Path, typer.Argument(help="Model zip.")],
-    task: Annotated[str | None, typer.Option("--task", "--env", help="Task (default: the run's).")] = None,
+    task: Annotated[
+        str | None, typer.Option("--task", "--env", help="Task (default: the run's).")
+    ] = None,
     episodes: Annotated[int, typer.Option(help="Episodes to render.")] = 1,
     seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
     out: Annotated[Path, typer.Option(help="Output .gif or .mp4.")] = Path("episode.gif"),
@@ -375,15 +556,28 @@ def render(
     from rqcli.render import render_episodes
 
     task_obj = infer_task(Path(model), None, task)
-    result = render_episodes(model, task_obj, episodes=episodes, seed=seed, out=out, max_steps=max_steps, fps=fps,
-                             every=every, deterministic=not stochastic)
+    result = render_episodes(
+        model,
+        task_obj,
+        episodes=episodes,
+        seed=seed,
+        out=out,
+        max_steps=max_steps,
+        fps=fps,
+        every=every,
+        deterministic=not stochastic,
+    )
     console.print(f"wrote {result.path} ({result.frames} frames)")
 
 
 @app.command()
 def trajectories(
-    models: Annotated[list[str], typer.Argument(help="MODEL.zip or LABEL=MODEL.zip, several to overlay.")],
-    task: Annotated[str | None, typer.Option("--task", "--env", help="Task (default: the first run's).")] = None,
+    models: Annotated[
+        list[str], typer.Argument(help="MODEL.zip or LABEL=MODEL.zip, several to overlay.")
+    ],
+    task: Annotated[
+        str | None, typer.Option("--task", "--env", help="Task (default: the first run's).")
+    ] = None,
     episodes: Annotated[int, typer.Option(help="Episodes per model.")] = 1,
     seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
     out: Annotated[Path, typer.Option(help="Output PNG.")] = Path("trajectories.png"),
@@ -402,16 +596,19 @@ def trajectories(
             raise RQError(f"model file not found: {path}")
         labelled[label] = path
     task_obj = infer_task(Path(next(iter(labelled.values()))), None, task)
-    result = trajectory_plot(labelled, task_obj, episodes=episodes, seed=seed, out=out, max_steps=max_steps)
+    result = trajectory_plot(
+        labelled, task_obj, episodes=episodes, seed=seed, out=out, max_steps=max_steps
+    )
     console.print(f"wrote {result['path']} ({result['kind']})")
-
 
 
 def _seeds(text: str) -> list[int]:
     try:
         return [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
-        raise RQError(f"--seeds expects comma-separated integers like 0,1,2, got '{text}'") from None
+        raise RQError(
+            f"--seeds expects comma-separated integers like 0,1,2, got '{text}'"
+        ) from None
 
 
 @app.command("compare")
@@ -419,15 +616,32 @@ def compare_cmd(
     task: Annotated[str, typer.Option("--task", "--env", help="Task name or gymnasium id.")],
     prior: Annotated[Path, typer.Option(help="Prior zip.")],
     addon: Annotated[Path | None, typer.Option(help="Add-on reward (default: the task's).")] = None,
-    methods: Annotated[str, typer.Option(help="Comma-separated: prior,residual,greedy,kl-reward,likelihood-reward,full,mcts.")] = "prior,residual,greedy,kl-reward,likelihood-reward,full",
-    timesteps: Annotated[int | None, typer.Option(help="Env steps per trained method (default: the prior's).")] = None,
+    methods: Annotated[
+        str,
+        typer.Option(
+            help="Comma-separated: prior,residual,greedy,kl-reward,likelihood-reward,full,mcts."
+        ),
+    ] = "prior,residual,greedy,kl-reward,likelihood-reward,full",
+    timesteps: Annotated[
+        int | None, typer.Option(help="Env steps per trained method (default: the prior's).")
+    ] = None,
     seeds: Annotated[str, typer.Option(help="Training seeds, comma-separated.")] = "0,1,2",
-    episodes: Annotated[int, typer.Option(help="Evaluation episodes (the same for every method).")] = 200,
-    out: Annotated[Path, typer.Option(help="Output directory (results.md, results.json, plots, runs/).")] = Path("runs/compare"),
-    omega_prime: Annotated[str | None, typer.Option(help="omega' for every method (number or 'auto').")] = None,
+    episodes: Annotated[
+        int, typer.Option(help="Evaluation episodes (the same for every method).")
+    ] = 200,
+    out: Annotated[
+        Path, typer.Option(help="Output directory (results.md, results.json, plots, runs/).")
+    ] = Path("runs/compare"),
+    omega_prime: Annotated[
+        str | None, typer.Option(help="omega' for every method (number or 'auto').")
+    ] = None,
     alpha_hat: Annotated[str | None, typer.Option(help="alpha_hat for every method.")] = None,
-    prior_temperature: Annotated[float | None, typer.Option(help="Boltzmann temperature for a plain DQN prior.")] = None,
-    hp: Annotated[list[str] | None, typer.Option("--hp", help="Override a hyperparameter: key=value.")] = None,
+    prior_temperature: Annotated[
+        float | None, typer.Option(help="Boltzmann temperature for a plain DQN prior.")
+    ] = None,
+    hp: Annotated[
+        list[str] | None, typer.Option("--hp", help="Override a hyperparameter: key=value.")
+    ] = None,
     mcts_iterations: Annotated[int, typer.Option(help="MCTS iterations per decision.")] = 50,
     mcts_horizon: Annotated[int, typer.Option(help="MCTS horizon.")] = 6,
     mcts_episodes: Annotated[int, typer.Option(help="Episodes for mcts (costly).")] = 20,
@@ -436,11 +650,19 @@ def compare_cmd(
     """Prior vs residual vs the baselines of appendix F, same budget, same evaluation episodes."""
     from rqcli.compare import compare, make_progress
 
-    kw = dict(methods=[m.strip() for m in methods.split(",") if m.strip()], timesteps=timesteps,
-              seeds=_seeds(seeds), episodes=episodes, out=out, hp=hp,
-              omega_prime=_number_or_auto(omega_prime, "--omega-prime"),
-              alpha_hat=_number_or_auto(alpha_hat, "--alpha-hat"), prior_temperature=prior_temperature,
-              mcts_kwargs={"iterations": mcts_iterations, "horizon": mcts_horizon}, mcts_episodes=mcts_episodes)
+    kw = dict(
+        methods=[m.strip() for m in methods.split(",") if m.strip()],
+        timesteps=timesteps,
+        seeds=_seeds(seeds),
+        episodes=episodes,
+        out=out,
+        hp=hp,
+        omega_prime=_number_or_auto(omega_prime, "--omega-prime"),
+        alpha_hat=_number_or_auto(alpha_hat, "--alpha-hat"),
+        prior_temperature=prior_temperature,
+        mcts_kwargs={"iterations": mcts_iterations, "horizon": mcts_horizon},
+        mcts_episodes=mcts_episodes,
+    )
     if as_json:
         _print_json(compare(task, prior, addon, progress=None, **kw))
         return
@@ -454,22 +676,33 @@ def compare_cmd(
 def demo(
     task: Annotated[str, typer.Option("--task", help="Task to run the pipeline on.")] = "cartpole",
     out: Annotated[Path, typer.Option(help="Output directory.")] = Path("runs/demo"),
-    timesteps: Annotated[int | None, typer.Option(help="Steps for the prior and each customization.")] = None,
+    timesteps: Annotated[
+        int | None, typer.Option(help="Steps for the prior and each customization.")
+    ] = None,
     episodes: Annotated[int, typer.Option(help="Evaluation episodes.")] = 200,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
 ) -> None:
     """End to end: train a prior, customize it, train the greedy baseline, evaluate, report."""
     from rqcli.demo import run_demo
 
-    result = run_demo(task, out=out, timesteps=timesteps, seed=seed, episodes=episodes, progress=True,
-                      console=console)
+    result = run_demo(
+        task,
+        out=out,
+        timesteps=timesteps,
+        seed=seed,
+        episodes=episodes,
+        progress=True,
+        console=console,
+    )
     console.print((Path(out) / "compare" / "results.md").read_text())
     console.print(f"[green]wrote[/] {result['report']} in {result['timings']['total']:.0f} s")
 
 
 def main() -> None:
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
-    os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo rendering (before mujoco is imported)
+    os.environ.setdefault(
+        "MUJOCO_GL", "egl"
+    )  # headless MuJoCo rendering (before mujoco is imported)
     import torch
 
     # rq trains small MLPs on the CPU: one thread is fastest and doesn't oversubscribe the cores

@@ -73,16 +73,31 @@ TRAINED_METHODS = ("residual", "greedy", "kl-reward", "likelihood-reward", "full
 METHODS = ("prior", *TRAINED_METHODS, "mcts")
 DEFAULT_METHODS = ("prior", "residual", "greedy", "kl-reward", "likelihood-reward", "full")
 METHOD_LABELS = {
-    "prior": "Prior", "residual": "Residual-Q", "greedy": "Greedy (RL fine-tuning)",
-    "kl-reward": "KL-augmented reward", "likelihood-reward": "Likelihood-augmented reward",
-    "full": "RL full (r + r_R)", "mcts": "Residual MCTS",
+    "prior": "Prior",
+    "residual": "Residual-Q",
+    "greedy": "Greedy (RL fine-tuning)",
+    "kl-reward": "KL-augmented reward",
+    "likelihood-reward": "Likelihood-augmented reward",
+    "full": "RL full (r + r_R)",
+    "mcts": "Residual MCTS",
 }
 LOWER_IS_BETTER = frozenset({"abs_x", "n_neg", "violations"})
 NO_BEST = frozenset({"mean_x"})  # descriptive metrics: neither direction is better
 PERCENT_KEYS = frozenset({"success_rate", "no_violation", "right_lane_share"})
 MCTS_DEFAULTS = {"iterations": 50, "horizon": 6, "epsilon": 1.0}
-MCTS_KEYS = frozenset({"iterations", "horizon", "epsilon", "gamma", "max_steps", "tree_policy_uses_prior",
-                       "naive", "omega_prime", "alpha_hat"})
+MCTS_KEYS = frozenset(
+    {
+        "iterations",
+        "horizon",
+        "epsilon",
+        "gamma",
+        "max_steps",
+        "tree_policy_uses_prior",
+        "naive",
+        "omega_prime",
+        "alpha_hat",
+    }
+)
 IQM_REPS = 2000
 IQM_CONFIDENCE = 0.95
 IQM_MIN_SEEDS = 3
@@ -158,7 +173,14 @@ def _check_positive_int(value: Any, flag: str) -> int:
 
 # ---- statistics ----------------------------------------------------------------------------
 def _metric_keys(task) -> list[str]:
-    return ["success_rate", "basic_return", "addon_return", "total_return", "length", *(m.name for m in task.metrics)]
+    return [
+        "success_rate",
+        "basic_return",
+        "addon_return",
+        "total_return",
+        "length",
+        *(m.name for m in task.metrics),
+    ]
 
 
 def _value(summary: Mapping[str, Any], key: str) -> tuple[float | None, float | None]:
@@ -172,7 +194,9 @@ def _value(summary: Mapping[str, Any], key: str) -> tuple[float | None, float | 
     return p, math.sqrt(max(p * (1.0 - p), 0.0))
 
 
-def aggregate(summaries: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> dict[str, dict[str, Any]]:
+def aggregate(
+    summaries: Sequence[Mapping[str, Any]], keys: Sequence[str]
+) -> dict[str, dict[str, Any]]:
     """Per key: mean and std over runs of each run's mean (std over episodes for one run).
 
     Returns ``{key: {"mean", "std", "n", "std_over", "values"}}``; ``values`` are the runs'
@@ -186,12 +210,22 @@ def aggregate(summaries: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> di
             out[key] = {"mean": None, "std": None, "n": 0, "std_over": None, "values": []}
         elif len(means) == 1:
             std = next(sd for m, sd in pairs if m is not None)
-            out[key] = {"mean": float(means[0]), "std": None if std is None else float(std), "n": 1,
-                        "std_over": "episodes", "values": [float(means[0])]}
+            out[key] = {
+                "mean": float(means[0]),
+                "std": None if std is None else float(std),
+                "n": 1,
+                "std_over": "episodes",
+                "values": [float(means[0])],
+            }
         else:
             arr = np.asarray(means, dtype=np.float64)
-            out[key] = {"mean": float(arr.mean()), "std": float(arr.std(ddof=1)), "n": len(means),
-                        "std_over": "seeds", "values": [float(v) for v in arr]}
+            out[key] = {
+                "mean": float(arr.mean()),
+                "std": float(arr.std(ddof=1)),
+                "n": len(means),
+                "std_over": "seeds",
+                "values": [float(v) for v in arr],
+            }
     return out
 
 
@@ -203,8 +237,12 @@ def _rliable():
     return rly, metrics
 
 
-def iqm_intervals(scores: Mapping[str, Sequence[float]], reps: int = IQM_REPS,
-                  confidence: float = IQM_CONFIDENCE, seed: int = 0) -> dict[str, Any]:
+def iqm_intervals(
+    scores: Mapping[str, Sequence[float]],
+    reps: int = IQM_REPS,
+    confidence: float = IQM_CONFIDENCE,
+    seed: int = 0,
+) -> dict[str, Any]:
     """IQM of each method's per-seed scores with a percentile stratified-bootstrap CI.
 
     ``scores[method]`` = one score per seed (one task). Uses rliable
@@ -223,19 +261,27 @@ def iqm_intervals(scores: Mapping[str, Sequence[float]], reps: int = IQM_REPS,
         try:
             np.random.seed(seed)  # rliable draws from numpy's global RandomState
             point, interval = rly.get_interval_estimates(
-                data, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=int(reps),
-                confidence_interval_size=float(confidence))
+                data,
+                lambda x: np.array([metrics.aggregate_iqm(x)]),
+                reps=int(reps),
+                confidence_interval_size=float(confidence),
+            )
         finally:
             np.random.set_state(state)
         out["backend"] = "rliable"
         for m in data:
             ci = np.asarray(interval[m]).reshape(2, -1)[:, 0]
-            out["methods"][m] = {"iqm": float(np.asarray(point[m]).reshape(-1)[0]),
-                                 "ci": [float(ci[0]), float(ci[1])], "n": int(data[m].shape[0])}
+            out["methods"][m] = {
+                "iqm": float(np.asarray(point[m]).reshape(-1)[0]),
+                "ci": [float(ci[0]), float(ci[1])],
+                "n": int(data[m].shape[0]),
+            }
         return out
     except Exception as exc:  # noqa: BLE001  (rliable or one of its dependencies did not work)
         out["backend"] = "numpy"
-        out["fallback_reason"] = f"rliable unavailable: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        out["fallback_reason"] = (
+            f"rliable unavailable: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        )
     rng = np.random.default_rng(seed)
     tail = 100.0 * (1.0 - confidence) / 2.0
     for m, x in data.items():
@@ -243,19 +289,26 @@ def iqm_intervals(scores: Mapping[str, Sequence[float]], reps: int = IQM_REPS,
         idx = rng.integers(0, n, size=(int(reps), n))
         boot = trim_mean(x[idx, 0], proportiontocut=0.25, axis=1)
         lo, hi = np.percentile(boot, [tail, 100.0 - tail])
-        out["methods"][m] = {"iqm": float(trim_mean(x, proportiontocut=0.25, axis=None)),
-                             "ci": [float(lo), float(hi)], "n": int(n)}
+        out["methods"][m] = {
+            "iqm": float(trim_mean(x, proportiontocut=0.25, axis=None)),
+            "ci": [float(lo), float(hi)],
+            "n": int(n),
+        }
     return out
 
 
 # ---- the table -----------------------------------------------------------------------------
 def _columns(task) -> list[dict[str, Any]]:
     """Table 6's columns: basic task (success, basic return), add-on task (metrics, add-on return), total."""
-    cols = [{"key": "success_rate", "label": "Success rate", "group": "Basic task"},
-            {"key": "basic_return", "label": "Basic return", "group": "Basic task"}]
+    cols = [
+        {"key": "success_rate", "label": "Success rate", "group": "Basic task"},
+        {"key": "basic_return", "label": "Basic return", "group": "Basic task"},
+    ]
     cols += [{"key": m.name, "label": m.name, "group": "Add-on task"} for m in task.metrics]
-    cols += [{"key": "addon_return", "label": "Add-on return", "group": "Add-on task"},
-             {"key": "total_return", "label": "Total return", "group": "Full task"}]
+    cols += [
+        {"key": "addon_return", "label": "Add-on return", "group": "Add-on task"},
+        {"key": "total_return", "label": "Total return", "group": "Full task"},
+    ]
     for c in cols:
         c["lower_is_better"] = c["key"] in LOWER_IS_BETTER
         c["percent"] = c["key"] in PERCENT_KEYS
@@ -297,7 +350,9 @@ def _best(results: Mapping[str, Any], methods: Sequence[str], col: Mapping[str, 
         return set()
     target = min(vals.values()) if col["lower_is_better"] else max(vals.values())
     best = {m for m, v in vals.items() if math.isclose(v, target, rel_tol=1e-9, abs_tol=1e-12)}
-    return set() if len(best) == len(vals) else best  # all equal (e.g. 100 % success): nothing stands out
+    return (
+        set() if len(best) == len(vals) else best
+    )  # all equal (e.g. 100 % success): nothing stands out
 
 
 def results_markdown(results: Mapping[str, Any]) -> str:
@@ -320,12 +375,19 @@ def results_markdown(results: Mapping[str, Any]) -> str:
         lines.append(f"- hyperparameter overrides (every trained method): `{s['hp']}`")
     if s.get("mcts"):
         m = s["mcts"]
-        lines.append(f"- MCTS: {m['episodes']} episodes, iterations {m['iterations']}, horizon {m['horizon']}, "
-                     f"epsilon {m['epsilon']}, omega' {m['omega_prime']}, alpha_hat {m['alpha_hat']}"
-                     + (f", max_steps {m['max_steps']}" if m.get("max_steps") else ""))
+        lines.append(
+            f"- MCTS: {m['episodes']} episodes, iterations {m['iterations']}, horizon {m['horizon']}, "
+            f"epsilon {m['epsilon']}, omega' {m['omega_prime']}, alpha_hat {m['alpha_hat']}"
+            + (f", max_steps {m['max_steps']}" if m.get("max_steps") else "")
+        )
     lines.append("")
-    header = ["Method", "Runs"] + [f"{c['group']}: {c['label']}{' ↓' if c['lower_is_better'] else ''}" for c in cols]
-    lines += ["| " + " | ".join(header) + " |", "|" + "|".join([":--", "--:"] + ["--:"] * len(cols)) + "|"]
+    header = ["Method", "Runs"] + [
+        f"{c['group']}: {c['label']}{' ↓' if c['lower_is_better'] else ''}" for c in cols
+    ]
+    lines += [
+        "| " + " | ".join(header) + " |",
+        "|" + "|".join([":--", "--:"] + ["--:"] * len(cols)) + "|",
+    ]
     best = {c["key"]: _best(per, methods, c) for c in cols}
     footnote = False
     for m in methods:
@@ -333,26 +395,37 @@ def results_markdown(results: Mapping[str, Any]) -> str:
         n = len(entry["per_seed"])
         one_run = any(a.get("std_over") == "episodes" for a in entry["aggregate"].values())
         footnote |= one_run
-        runs = ("1" if entry["kind"] != "trained" else f"{n} seed{'s' * (n > 1)}") + (" †" if one_run else "")
+        runs = ("1" if entry["kind"] != "trained" else f"{n} seed{'s' * (n > 1)}") + (
+            " †" if one_run else ""
+        )
         cells = [entry["label"], runs]
         for c in cols:
             text = _cell(entry["aggregate"].get(c["key"]), c["key"])
             cells.append(f"**{text}**" if m in best[c["key"]] else text)
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
-    lines.append("mean ± std over seeds of each seed's mean over the evaluation episodes; best value per column "
-                 "in bold (↓: lower is better, else higher).")
+    lines.append(
+        "mean ± std over seeds of each seed's mean over the evaluation episodes; best value per column "
+        "in bold (↓: lower is better, else higher)."
+    )
     if footnote:
         lines.append("† one run: std over the evaluation episodes.")
     if pending:
         lines.append(f"Not finished yet: {', '.join(METHOD_LABELS.get(m, m) for m in pending)}.")
     iqm = results.get("iqm")
     if iqm and iqm.get("methods"):
-        lines += ["", f"## Interquartile mean over seeds ({100 * iqm['confidence']:.0f}% stratified-bootstrap CI, "
-                      f"{iqm['reps']} reps, {iqm['backend']})", ""]
+        lines += [
+            "",
+            f"## Interquartile mean over seeds ({100 * iqm['confidence']:.0f}% stratified-bootstrap CI, "
+            f"{iqm['reps']} reps, {iqm['backend']})",
+            "",
+        ]
         if iqm.get("fallback_reason"):
             lines += [f"computed without rliable ({iqm['fallback_reason']}).", ""]
-        lines += ["| Method | Seeds | Basic return IQM [CI] | Add-on return IQM [CI] |", "|:--|--:|--:|--:|"]
+        lines += [
+            "| Method | Seeds | Basic return IQM [CI] | Add-on return IQM [CI] |",
+            "|:--|--:|--:|--:|",
+        ]
         for m, est in iqm["methods"].items():
             cells = [per[m]["label"], str(est["basic_return"]["n"])]
             for key in ("basic_return", "addon_return"):
@@ -375,9 +448,17 @@ def make_progress(console=None):
         TimeRemainingColumn,
     )
 
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("runs"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-                    console=console, transient=False)
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("runs"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+    )
 
 
 class _Reporter:
@@ -398,11 +479,15 @@ class _Reporter:
             if live is not None and not live.is_started:
                 progress.start()
                 self._owns = True
-            self.task_id = progress.add_task(self._text("starting"), total=max(total, 1), completed=0)
+            self.task_id = progress.add_task(
+                self._text("starting"), total=max(total, 1), completed=0
+            )
         elif callable(progress):
             self.callback = progress
         else:
-            raise RQError("progress must be a rich.progress.Progress, a callable(done, total, description) or None")
+            raise RQError(
+                "progress must be a rich.progress.Progress, a callable(done, total, description) or None"
+            )
 
     def _text(self, what: str) -> str:
         skip = f" ({self.skipped} done earlier)" if self.skipped else ""
@@ -452,11 +537,18 @@ def _model_info(run_dir: Path) -> dict[str, Any]:
     except RQError:
         cfg = {}
     hp = cfg.get("hyperparams") or {}
-    info.update(algo=cfg.get("algo"), timesteps=cfg.get("timesteps"), omega_prime=hp.get("omega_prime"),
-                alpha_hat=hp.get("alpha_hat"))
+    info.update(
+        algo=cfg.get("algo"),
+        timesteps=cfg.get("timesteps"),
+        omega_prime=hp.get("omega_prime"),
+        alpha_hat=hp.get("alpha_hat"),
+    )
     metrics = _read_json(run_dir / "metrics.json") or {}
-    info.update(train_wall_time_s=metrics.get("train_wall_time_s"), train_episodes=metrics.get("train_episodes"),
-                prior_scale=metrics.get("prior_scale") or cfg.get("prior_scale"))
+    info.update(
+        train_wall_time_s=metrics.get("train_wall_time_s"),
+        train_episodes=metrics.get("train_episodes"),
+        prior_scale=metrics.get("prior_scale") or cfg.get("prior_scale"),
+    )
     return info
 
 
@@ -522,19 +614,32 @@ def compare(
         addon = task_obj.default_addon_path
     _, act_space = task_obj.spaces()
     if "mcts" in methods and not isinstance(act_space, gym.spaces.Discrete):
-        raise RQError(f"method 'mcts' needs discrete actions; task '{task_obj.name}' has a continuous action "
-                      "space (drop mcts from --methods)")
+        raise RQError(
+            f"method 'mcts' needs discrete actions; task '{task_obj.name}' has a continuous action "
+            "space (drop mcts from --methods)"
+        )
     addon_obj = load_addon(addon, task_obj)
     # fail fast, before any training: the prior must give log-probabilities on this task
     prior_obj = load_prior(prior_path, task_obj, temperature=prior_temperature)
     mcts_settings = None
     if "mcts" in methods:
-        mcts_settings = _mcts_settings(task_obj, prior_obj, addon_obj, mcts_kwargs, hp, omega_prime, alpha_hat,
-                                       min(episodes, mcts_episodes), resolve_hyperparams)
+        mcts_settings = _mcts_settings(
+            task_obj,
+            prior_obj,
+            addon_obj,
+            mcts_kwargs,
+            hp,
+            omega_prime,
+            alpha_hat,
+            min(episodes, mcts_episodes),
+            resolve_hyperparams,
+        )
     elif mcts_kwargs:
         unknown = set(mcts_kwargs) - MCTS_KEYS
         if unknown:
-            raise RQError(f"unknown MCTS settings {sorted(unknown)}; known: {', '.join(sorted(MCTS_KEYS))}")
+            raise RQError(
+                f"unknown MCTS settings {sorted(unknown)}; known: {', '.join(sorted(MCTS_KEYS))}"
+            )
 
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -543,16 +648,40 @@ def compare(
     runs.mkdir(parents=True, exist_ok=True)
 
     prior_sha, addon_sha = file_hash(prior_path), file_hash(addon_obj.path)
-    train_fp_base = {"task": task_obj.name, "prior_sha256": prior_sha, "addon_sha256": addon_sha,
-                     "timesteps": timesteps, "hp": hp, "omega_prime": omega_prime, "alpha_hat": alpha_hat,
-                     "prior_temperature": prior_temperature}
-    eval_fp_base = {"task": task_obj.name, "addon_sha256": addon_sha, "episodes": episodes, "eval_seed": EVAL_SEED,
-                    "deterministic": True}
+    train_fp_base = {
+        "task": task_obj.name,
+        "prior_sha256": prior_sha,
+        "addon_sha256": addon_sha,
+        "timesteps": timesteps,
+        "hp": hp,
+        "omega_prime": omega_prime,
+        "alpha_hat": alpha_hat,
+        "prior_temperature": prior_temperature,
+    }
+    eval_fp_base = {
+        "task": task_obj.name,
+        "addon_sha256": addon_sha,
+        "episodes": episodes,
+        "eval_seed": EVAL_SEED,
+        "deterministic": True,
+    }
     settings = {
-        "task": task_obj.name, "env_id": task_obj.env_id, "prior": str(prior_path), "prior_sha256": prior_sha,
-        "prior_algo": prior_obj.algo, "addon": str(addon_obj.path), "addon_definition": addon_obj.describe(),
-        "methods": methods, "seeds": seeds, "timesteps": timesteps, "episodes": episodes, "eval_seed": EVAL_SEED,
-        "hp": hp, "omega_prime": omega_prime, "alpha_hat": alpha_hat, "prior_temperature": prior_temperature,
+        "task": task_obj.name,
+        "env_id": task_obj.env_id,
+        "prior": str(prior_path),
+        "prior_sha256": prior_sha,
+        "prior_algo": prior_obj.algo,
+        "addon": str(addon_obj.path),
+        "addon_definition": addon_obj.describe(),
+        "methods": methods,
+        "seeds": seeds,
+        "timesteps": timesteps,
+        "episodes": episodes,
+        "eval_seed": EVAL_SEED,
+        "hp": hp,
+        "omega_prime": omega_prime,
+        "alpha_hat": alpha_hat,
+        "prior_temperature": prior_temperature,
         "mcts": mcts_settings,
     }
 
@@ -561,8 +690,12 @@ def compare(
             return {**train_fp_base, "method": unit.method, "seed": unit.seed}, eval_fp_base
         if unit.method == "prior":
             return None, {**eval_fp_base, "prior_sha256": prior_sha}
-        return None, {**eval_fp_base, "prior_sha256": prior_sha, "prior_temperature": prior_temperature,
-                      "mcts": mcts_settings}
+        return None, {
+            **eval_fp_base,
+            "prior_sha256": prior_sha,
+            "prior_temperature": prior_temperature,
+            "mcts": mcts_settings,
+        }
 
     units = _units(methods, seeds, runs)
     done: dict[_Unit, dict] = {}
@@ -584,11 +717,27 @@ def compare(
         for unit in todo:
             train_fp, eval_fp = fingerprints(unit)
             if unit.trained:
-                done[unit] = _run_trained(unit, train_fp, eval_fp, task_obj, prior_path, addon_obj, timesteps, hp,
-                                          omega_prime, alpha_hat, prior_temperature, episodes, reporter, out)
+                done[unit] = _run_trained(
+                    unit,
+                    train_fp,
+                    eval_fp,
+                    task_obj,
+                    prior_path,
+                    addon_obj,
+                    timesteps,
+                    hp,
+                    omega_prime,
+                    alpha_hat,
+                    prior_temperature,
+                    episodes,
+                    reporter,
+                    out,
+                )
             elif unit.method == "prior":
                 reporter.update(f"{unit.name}: evaluating {episodes} episodes")
-                done[unit] = _evaluate_unit(unit, None, eval_fp, prior_path, task_obj, addon_obj, episodes)
+                done[unit] = _evaluate_unit(
+                    unit, None, eval_fp, prior_path, task_obj, addon_obj, episodes
+                )
             else:
                 reporter.update(f"{unit.name}: planning {mcts_settings['episodes']} episodes")
                 done[unit] = _run_mcts(unit, eval_fp, task_obj, prior_obj, addon_obj, mcts_settings)
@@ -610,28 +759,53 @@ def compare(
 
 def _mismatch(unit: _Unit, old: Mapping, new: Mapping, out: Path) -> str:
     keys = _diff(old, new)
-    return (f"{unit.dir} was trained with other settings ({', '.join(keys) or 'unknown'} differ); "
-            f"use another --out than {out} or delete that run directory")
+    return (
+        f"{unit.dir} was trained with other settings ({', '.join(keys) or 'unknown'} differ); "
+        f"use another --out than {out} or delete that run directory"
+    )
 
 
-def _mcts_settings(task_obj, prior_obj, addon_obj, mcts_kwargs, hp, omega_prime, alpha_hat, n_episodes,
-                   resolve_hyperparams) -> dict[str, Any]:
+def _mcts_settings(
+    task_obj,
+    prior_obj,
+    addon_obj,
+    mcts_kwargs,
+    hp,
+    omega_prime,
+    alpha_hat,
+    n_episodes,
+    resolve_hyperparams,
+) -> dict[str, Any]:
     kwargs = dict(mcts_kwargs or {})
     unknown = set(kwargs) - MCTS_KEYS
     if unknown:
-        raise RQError(f"unknown MCTS settings {sorted(unknown)}; known: {', '.join(sorted(MCTS_KEYS))}")
+        raise RQError(
+            f"unknown MCTS settings {sorted(unknown)}; known: {', '.join(sorted(MCTS_KEYS))}"
+        )
     residual = resolve_hyperparams("residual", task_obj.name, None, hp)
-    w = kwargs.pop("omega_prime", omega_prime if omega_prime is not None else residual.get("omega_prime", 1.0))
-    a = kwargs.pop("alpha_hat", alpha_hat if alpha_hat is not None else residual.get("alpha_hat", 1.0))
+    w = kwargs.pop(
+        "omega_prime", omega_prime if omega_prime is not None else residual.get("omega_prime", 1.0)
+    )
+    a = kwargs.pop(
+        "alpha_hat", alpha_hat if alpha_hat is not None else residual.get("alpha_hat", 1.0)
+    )
     if a == "auto":
-        raise RQError("--alpha-hat auto is only available for continuous actions; MCTS needs a number")
+        raise RQError(
+            "--alpha-hat auto is only available for continuous actions; MCTS needs a number"
+        )
     a = float(a)
     if w == "auto":
         from rqcli.customize import measure_prior_scale
 
         w = measure_prior_scale(prior_obj, task_obj, addon_obj, "auto", a, seed=0).omega_prime
-    settings = {**MCTS_DEFAULTS, "max_steps": None, **kwargs, "omega_prime": float(w), "alpha_hat": a,
-                "episodes": int(n_episodes)}
+    settings = {
+        **MCTS_DEFAULTS,
+        "max_steps": None,
+        **kwargs,
+        "omega_prime": float(w),
+        "alpha_hat": a,
+        "episodes": int(n_episodes),
+    }
     for key in ("iterations", "horizon"):
         _check_positive_int(settings[key], f"MCTS {key}")
     if settings["max_steps"] is not None:
@@ -639,25 +813,53 @@ def _mcts_settings(task_obj, prior_obj, addon_obj, mcts_kwargs, hp, omega_prime,
     return settings
 
 
-def _evaluate_unit(unit: _Unit, train_fp: dict | None, eval_fp: dict, model_path: Path, task_obj, addon_obj,
-                   episodes: int, extra: dict | None = None) -> dict:
+def _evaluate_unit(
+    unit: _Unit,
+    train_fp: dict | None,
+    eval_fp: dict,
+    model_path: Path,
+    task_obj,
+    addon_obj,
+    episodes: int,
+    extra: dict | None = None,
+) -> dict:
     from rqcli.evaluation import evaluate
 
     result = evaluate(model_path, task_obj, addon=addon_obj, episodes=episodes, seed=EVAL_SEED)
     record = {
-        "method": unit.method, "seed": unit.seed, "kind": "trained" if unit.trained else "prior",
-        "model_path": str(model_path), "train_fingerprint": train_fp, "eval_fingerprint": eval_fp,
-        "summary": result["summary"], "episodes": result["episodes"], "eval_settings": result["settings"],
-        "eval_wall_time_s": result["wall_time_s"], **(extra or {}),
+        "method": unit.method,
+        "seed": unit.seed,
+        "kind": "trained" if unit.trained else "prior",
+        "model_path": str(model_path),
+        "train_fingerprint": train_fp,
+        "eval_fingerprint": eval_fp,
+        "summary": result["summary"],
+        "episodes": result["episodes"],
+        "eval_settings": result["settings"],
+        "eval_wall_time_s": result["wall_time_s"],
+        **(extra or {}),
     }
     unit.dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(unit.dir / "eval.json", record)
     return record
 
 
-def _run_trained(unit: _Unit, train_fp: dict, eval_fp: dict, task_obj, prior_path: Path, addon_obj,
-                 timesteps, hp, omega_prime, alpha_hat, prior_temperature, episodes: int, reporter: _Reporter,
-                 out: Path) -> dict:
+def _run_trained(
+    unit: _Unit,
+    train_fp: dict,
+    eval_fp: dict,
+    task_obj,
+    prior_path: Path,
+    addon_obj,
+    timesteps,
+    hp,
+    omega_prime,
+    alpha_hat,
+    prior_temperature,
+    episodes: int,
+    reporter: _Reporter,
+    out: Path,
+) -> dict:
     from rqcli import customize as customize_mod
 
     model_path = unit.dir / "model.zip"
@@ -671,38 +873,80 @@ def _run_trained(unit: _Unit, train_fp: dict, eval_fp: dict, task_obj, prior_pat
             shutil.rmtree(unit.dir)
         unit.dir.mkdir(parents=True)
         atomic_write_json(stamp, {"fingerprint": train_fp, "started": time.time()})
-        reporter.update(f"{unit.name}: training {timesteps if timesteps is not None else 'default'} steps")
+        reporter.update(
+            f"{unit.name}: training {timesteps if timesteps is not None else 'default'} steps"
+        )
         try:
             customize_mod.customize(
-                prior_path, addon_obj.path, task=task_obj, method=unit.method, timesteps=timesteps, seed=unit.seed,
-                out=unit.dir, eval_episodes=0, progress=False, hp=hp, omega_prime=omega_prime, alpha_hat=alpha_hat,
+                prior_path,
+                addon_obj.path,
+                task=task_obj,
+                method=unit.method,
+                timesteps=timesteps,
+                seed=unit.seed,
+                out=unit.dir,
+                eval_episodes=0,
+                progress=False,
+                hp=hp,
+                omega_prime=omega_prime,
+                alpha_hat=alpha_hat,
                 prior_temperature=prior_temperature,
             )
         except RQError as exc:
             if str(exc).startswith("interrupted"):
-                raise RQError(f"compare interrupted while training {unit.name}; finished runs are kept in {out}: "
-                              "run the same command again to continue") from None
+                raise RQError(
+                    f"compare interrupted while training {unit.name}; finished runs are kept in {out}: "
+                    "run the same command again to continue"
+                ) from None
             raise
     reporter.update(f"{unit.name}: evaluating {episodes} episodes")
-    return _evaluate_unit(unit, train_fp, eval_fp, model_path, task_obj, addon_obj, episodes,
-                          extra={"run_dir": str(unit.dir), "train": _model_info(unit.dir)})
+    return _evaluate_unit(
+        unit,
+        train_fp,
+        eval_fp,
+        model_path,
+        task_obj,
+        addon_obj,
+        episodes,
+        extra={"run_dir": str(unit.dir), "train": _model_info(unit.dir)},
+    )
 
 
-def _run_mcts(unit: _Unit, eval_fp: dict, task_obj, prior_obj, addon_obj, s: Mapping[str, Any]) -> dict:
+def _run_mcts(
+    unit: _Unit, eval_fp: dict, task_obj, prior_obj, addon_obj, s: Mapping[str, Any]
+) -> dict:
     from rqcli.evaluation import summarize
     from rqcli.planning.mcts import plan_episodes
 
     start = time.perf_counter()
-    records = plan_episodes(task_obj, prior_obj, addon_obj, s["episodes"], EVAL_SEED, iterations=int(s["iterations"]),
-                            horizon=int(s["horizon"]), omega_prime=s["omega_prime"], alpha_hat=s["alpha_hat"],
-                            epsilon=float(s["epsilon"]), gamma=s.get("gamma"), max_steps=s.get("max_steps"),
-                            tree_policy_uses_prior=bool(s.get("tree_policy_uses_prior", True)),
-                            naive=bool(s.get("naive", False)))
+    records = plan_episodes(
+        task_obj,
+        prior_obj,
+        addon_obj,
+        s["episodes"],
+        EVAL_SEED,
+        iterations=int(s["iterations"]),
+        horizon=int(s["horizon"]),
+        omega_prime=s["omega_prime"],
+        alpha_hat=s["alpha_hat"],
+        epsilon=float(s["epsilon"]),
+        gamma=s.get("gamma"),
+        max_steps=s.get("max_steps"),
+        tree_policy_uses_prior=bool(s.get("tree_policy_uses_prior", True)),
+        naive=bool(s.get("naive", False)),
+    )
     records = [{"seed": EVAL_SEED + i, **r} for i, r in enumerate(records)]
     record = {
-        "method": unit.method, "seed": None, "kind": "planner", "model_path": None, "train_fingerprint": None,
-        "eval_fingerprint": eval_fp, "summary": summarize(records, task_obj), "episodes": records,
-        "eval_settings": {**s, "seed": EVAL_SEED}, "eval_wall_time_s": time.perf_counter() - start,
+        "method": unit.method,
+        "seed": None,
+        "kind": "planner",
+        "model_path": None,
+        "train_fingerprint": None,
+        "eval_fingerprint": eval_fp,
+        "summary": summarize(records, task_obj),
+        "episodes": records,
+        "eval_settings": {**s, "seed": EVAL_SEED},
+        "eval_wall_time_s": time.perf_counter() - start,
     }
     unit.dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(unit.dir / "eval.json", record)
@@ -710,15 +954,28 @@ def _run_mcts(unit: _Unit, eval_fp: dict, task_obj, prior_obj, addon_obj, s: Map
 
 
 # ---- results -------------------------------------------------------------------------------
-def _results(task_obj, methods: Sequence[str], settings: Mapping[str, Any], units: Sequence[_Unit],
-             done: Mapping[_Unit, dict], iqm: bool) -> dict[str, Any]:
+def _results(
+    task_obj,
+    methods: Sequence[str],
+    settings: Mapping[str, Any],
+    units: Sequence[_Unit],
+    done: Mapping[_Unit, dict],
+    iqm: bool,
+) -> dict[str, Any]:
     keys = _metric_keys(task_obj)
     per: dict[str, Any] = {}
     for m in methods:
         mine = [u for u in units if u.method == m and u in done]
-        per_seed = [{"seed": u.seed, "summary": done[u]["summary"], "eval_json": str(u.dir / "eval.json"),
-                     "run_dir": str(u.dir) if u.trained else None,
-                     "train": done[u].get("train")} for u in mine]
+        per_seed = [
+            {
+                "seed": u.seed,
+                "summary": done[u]["summary"],
+                "eval_json": str(u.dir / "eval.json"),
+                "run_dir": str(u.dir) if u.trained else None,
+                "train": done[u].get("train"),
+            }
+            for u in mine
+        ]
         label = METHOD_LABELS.get(m, m)
         if m == "mcts" and (settings.get("mcts") or {}).get("max_steps"):
             label += f" (episodes cut at {settings['mcts']['max_steps']} steps)"
@@ -729,19 +986,34 @@ def _results(task_obj, methods: Sequence[str], settings: Mapping[str, Any], unit
             "aggregate": aggregate([p["summary"] for p in per_seed], keys) if per_seed else {},
         }
     out: dict[str, Any] = {
-        "task": task_obj.name, "methods": list(methods), "settings": dict(settings), "metric_keys": keys,
-        "columns": _columns(task_obj), "lower_is_better": sorted(k for k in keys if k in LOWER_IS_BETTER),
-        "results": per, "iqm": None,
+        "task": task_obj.name,
+        "methods": list(methods),
+        "settings": dict(settings),
+        "metric_keys": keys,
+        "columns": _columns(task_obj),
+        "lower_is_better": sorted(k for k in keys if k in LOWER_IS_BETTER),
+        "results": per,
+        "iqm": None,
     }
     if iqm:
-        eligible = [m for m in methods if per[m]["kind"] == "trained" and len(per[m]["per_seed"]) >= IQM_MIN_SEEDS]
+        eligible = [
+            m
+            for m in methods
+            if per[m]["kind"] == "trained" and len(per[m]["per_seed"]) >= IQM_MIN_SEEDS
+        ]
         if eligible:
-            by_key = {k: iqm_intervals({m: per[m]["aggregate"][k]["values"] for m in eligible})
-                      for k in ("basic_return", "addon_return")}
+            by_key = {
+                k: iqm_intervals({m: per[m]["aggregate"][k]["values"] for m in eligible})
+                for k in ("basic_return", "addon_return")
+            }
             first = by_key["basic_return"]
-            out["iqm"] = {"backend": first["backend"], "reps": first["reps"], "confidence": first["confidence"],
-                          "scores": "each seed's mean return over the evaluation episodes",
-                          "methods": {m: {k: by_key[k]["methods"][m] for k in by_key} for m in eligible}}
+            out["iqm"] = {
+                "backend": first["backend"],
+                "reps": first["reps"],
+                "confidence": first["confidence"],
+                "scores": "each seed's mean return over the evaluation episodes",
+                "methods": {m: {k: by_key[k]["methods"][m] for k in by_key} for m in eligible},
+            }
             if "fallback_reason" in first:
                 out["iqm"]["fallback_reason"] = first["fallback_reason"]
     return out
@@ -754,13 +1026,16 @@ def _write_tables(results: dict[str, Any], out: Path) -> dict[str, str]:
     return files
 
 
-def _write_plots(results: dict[str, Any], units: Sequence[_Unit], done: Mapping[_Unit, dict],
-                 out: Path) -> dict[str, str]:
+def _write_plots(
+    results: dict[str, Any], units: Sequence[_Unit], done: Mapping[_Unit, dict], out: Path
+) -> dict[str, str]:
     from rqcli import report_plots
     from rqcli.runs import read_curve
 
-    files = {"bars": str(report_plots.bars_plot(results, out / "bars.png")),
-             "scatter": str(report_plots.scatter_plot(results, out / "scatter.png"))}
+    files = {
+        "bars": str(report_plots.bars_plot(results, out / "bars.png")),
+        "scatter": str(report_plots.scatter_plot(results, out / "scatter.png")),
+    }
     curves: dict[str, list[list[dict]]] = {}
     for u in units:
         if u.trained and u in done:
@@ -771,8 +1046,16 @@ def _write_plots(results: dict[str, Any], units: Sequence[_Unit], done: Mapping[
         reference = None
         prior_agg = results["results"].get("prior", {}).get("aggregate")
         if prior_agg:
-            reference = {"prior": {k: prior_agg[k]["mean"] for k in ("basic_return", "addon_return")}}
-        files["curves"] = str(report_plots.curves_plot(
-            curves, out / "curves.png", labels=METHOD_LABELS, reference=reference,
-            title=f"{results['task']}: training episodes of each trained method"))
+            reference = {
+                "prior": {k: prior_agg[k]["mean"] for k in ("basic_return", "addon_return")}
+            }
+        files["curves"] = str(
+            report_plots.curves_plot(
+                curves,
+                out / "curves.png",
+                labels=METHOD_LABELS,
+                reference=reference,
+                title=f"{results['task']}: training episodes of each trained method",
+            )
+        )
     return files

@@ -18,8 +18,17 @@ import yaml
 from rqcli.errors import RQError
 
 HP_DIR = Path(__file__).resolve().parent / "hyperparams"
-RUN_KEYS = {"n_timesteps", "n_envs", "policy", "noise_type", "noise_std", "normalize",
-            "demo_episodes", "eval_episodes", "eval_freq"}
+RUN_KEYS = {
+    "n_timesteps",
+    "n_envs",
+    "policy",
+    "noise_type",
+    "noise_std",
+    "normalize",
+    "demo_episodes",
+    "eval_episodes",
+    "eval_freq",
+}
 _ACTIVATIONS = {"nn.ReLU": "ReLU", "nn.Tanh": "Tanh", "nn.ELU": "ELU", "nn.LeakyReLU": "LeakyReLU"}
 
 
@@ -59,8 +68,12 @@ def parse_overrides(pairs: list[str] | None) -> dict[str, Any]:
     return out
 
 
-def resolve_hyperparams(algo: str, task_name: str, config_file: str | Path | None = None,
-                        overrides: list[str] | dict | None = None) -> dict[str, Any]:
+def resolve_hyperparams(
+    algo: str,
+    task_name: str,
+    config_file: str | Path | None = None,
+    overrides: list[str] | dict | None = None,
+) -> dict[str, Any]:
     """default/task entry <- config file (flat, or keyed by task) <- --hp overrides."""
     hp = task_hyperparams(algo, task_name)
     if config_file:
@@ -78,7 +91,11 @@ def _coerce(value: Any) -> Any:
             number = float(value)
         except ValueError:
             return value
-        return int(number) if number.is_integer() and "." not in value and "e" not in value.lower() else number
+        return (
+            int(number)
+            if number.is_integer() and "." not in value and "e" not in value.lower()
+            else number
+        )
     return value
 
 
@@ -100,7 +117,12 @@ def parse_policy_kwargs(value: Any) -> dict:
         raise RQError(f"cannot parse policy_kwargs {value!r}") from None
     if isinstance(node, ast.Dict):
         return ast.literal_eval(node)
-    if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict" and not node.args):
+    if not (
+        isinstance(node, ast.Call)
+        and isinstance(node.func, ast.Name)
+        and node.func.id == "dict"
+        and not node.args
+    ):
         raise RQError(f"policy_kwargs must look like dict(key=value, ...), got {value!r}")
     out = {}
     for kw in node.keywords:
@@ -126,8 +148,15 @@ def algo_kwargs(hp: dict[str, Any], action_dim: int | None = None) -> dict[str, 
             kwargs[key] = _linear(float(v[4:]))
     if "policy_kwargs" in kwargs:
         kwargs["policy_kwargs"] = parse_policy_kwargs(kwargs["policy_kwargs"])
-    for key in ("buffer_size", "batch_size", "learning_starts", "n_steps", "n_epochs", "target_update_interval",
-                "gradient_steps"):
+    for key in (
+        "buffer_size",
+        "batch_size",
+        "learning_starts",
+        "n_steps",
+        "n_epochs",
+        "target_update_interval",
+        "gradient_steps",
+    ):
         if key in kwargs and isinstance(kwargs[key], float):
             kwargs[key] = int(kwargs[key])
     noise = hp.get("noise_type")

@@ -58,9 +58,17 @@ class PriorScale:
     auto: bool
 
     def as_dict(self) -> dict[str, Any]:
-        return {"prior_gap": self.prior_gap, "addon_range": self.addon_range, "omega_prime": self.omega_prime,
-                "prior_term": self.omega_prime * self.prior_gap, "ratio": self.ratio, "states": self.states,
-                "auto": self.auto, "auto_ratio": AUTO_RATIO, "warn_ratio": WARN_RATIO}
+        return {
+            "prior_gap": self.prior_gap,
+            "addon_range": self.addon_range,
+            "omega_prime": self.omega_prime,
+            "prior_term": self.omega_prime * self.prior_gap,
+            "ratio": self.ratio,
+            "states": self.states,
+            "auto": self.auto,
+            "auto_ratio": AUTO_RATIO,
+            "warn_ratio": WARN_RATIO,
+        }
 
     @property
     def dominated(self) -> bool:
@@ -96,8 +104,15 @@ def prior_run_hyperparams(prior_path: Path) -> tuple[str | None, dict]:
     return algo, dict(hp)
 
 
-def measure_prior_scale(prior: PriorPolicy, task: Task, addon: AddOn, omega_prime: float | str,
-                        alpha_hat: float | str, steps: int = 1000, seed: int = 0) -> PriorScale:
+def measure_prior_scale(
+    prior: PriorPolicy,
+    task: Task,
+    addon: AddOn,
+    omega_prime: float | str,
+    alpha_hat: float | str,
+    steps: int = 1000,
+    seed: int = 0,
+) -> PriorScale:
     """Sample states with the prior (30 % uniform actions) and compare omega' log pi to r_R."""
     env = make_env(task, addon, channel="addon", monitor=False)
     rng = np.random.default_rng(seed)
@@ -127,8 +142,14 @@ def measure_prior_scale(prior: PriorPolicy, task: Task, addon: AddOn, omega_prim
         w = float(np.clip(AUTO_RATIO * addon_range / max(gap, 1e-8), 1e-4, cap))
     else:
         w = float(omega_prime)
-    return PriorScale(prior_gap=gap, addon_range=addon_range, omega_prime=w,
-                      ratio=w * gap / max(addon_range, 1e-12), states=len(states), auto=auto)
+    return PriorScale(
+        prior_gap=gap,
+        addon_range=addon_range,
+        omega_prime=w,
+        ratio=w * gap / max(addon_range, 1e-12),
+        states=len(states),
+        auto=auto,
+    )
 
 
 def _prior_gap(prior: PriorPolicy, batch: np.ndarray, rng: np.random.Generator) -> float:
@@ -204,8 +225,12 @@ def customize(
     hp_all["n_timesteps"] = base.get("n_timesteps", 1e5)
     hp_all.update(resolve_hyperparams("residual", task.name))
     hp_all.update(resolve_hyperparams("__none__", task.name, config_file, hp))
-    for key, value in (("omega_prime", omega_prime), ("alpha_hat", alpha_hat), ("warmstart_steps", warmstart_steps),
-                       ("warmstart_scale", warmstart_scale)):
+    for key, value in (
+        ("omega_prime", omega_prime),
+        ("alpha_hat", alpha_hat),
+        ("warmstart_steps", warmstart_steps),
+        ("warmstart_scale", warmstart_scale),
+    ):
         if value is not None:
             hp_all[key] = value
     w = hp_all.get("omega_prime", 1.0)
@@ -233,20 +258,53 @@ def customize(
 
     run_dir = Path(out) if out else new_run_dir(runs_root, task.name, algo, seed)
     if out and (run_dir / "model.zip").exists():
-        raise RQError(f"{run_dir} already holds a model.zip; choose another --out or use --resume {run_dir}")
+        raise RQError(
+            f"{run_dir} already holds a model.zip; choose another --out or use --resume {run_dir}"
+        )
     config = {
-        "kind": "customized", "method": method, "task": task.name, "env_id": task.env_id, "algo": algo,
-        "seed": seed, "timesteps": total, "channel": channel, "omega": omega if method == "full" else None,
-        "prior": str(prior_path), "prior_sha256": file_hash(prior_path), "prior_algo": prior_obj.algo,
+        "kind": "customized",
+        "method": method,
+        "task": task.name,
+        "env_id": task.env_id,
+        "algo": algo,
+        "seed": seed,
+        "timesteps": total,
+        "channel": channel,
+        "omega": omega if method == "full" else None,
+        "prior": str(prior_path),
+        "prior_sha256": file_hash(prior_path),
+        "prior_algo": prior_obj.algo,
         "prior_temperature": getattr(prior_obj, "temperature", None) if discrete else None,
-        "prior_std": prior_std, "addon": str(addon_obj.path), "addon_definition": addon_obj.describe(),
-        "hyperparams_from": "prior run" if same_family and prior_hp else f"{family}.yml[{task.name}]",
-        "hyperparams": yaml_safe(hp_all), "prior_scale": scale.as_dict(), "checkpoint_every": checkpoint_every,
+        "prior_std": prior_std,
+        "addon": str(addon_obj.path),
+        "addon_definition": addon_obj.describe(),
+        "hyperparams_from": "prior run"
+        if same_family and prior_hp
+        else f"{family}.yml[{task.name}]",
+        "hyperparams": yaml_safe(hp_all),
+        "prior_scale": scale.as_dict(),
+        "checkpoint_every": checkpoint_every,
     }
     write_run_files(run_dir, config, command)
-    model = build_model(algo, task, addon_obj, prior_obj, hp_all, seed, run_dir, channel=channel, omega=omega)
-    result = _learn(model, run_dir, task, total, seed, algo, progress, checkpoint_every, eval_episodes,
-                    reset=True, curve=None, addon=addon_obj, channel=channel, best_model=False)
+    model = build_model(
+        algo, task, addon_obj, prior_obj, hp_all, seed, run_dir, channel=channel, omega=omega
+    )
+    result = _learn(
+        model,
+        run_dir,
+        task,
+        total,
+        seed,
+        algo,
+        progress,
+        checkpoint_every,
+        eval_episodes,
+        reset=True,
+        curve=None,
+        addon=addon_obj,
+        channel=channel,
+        best_model=False,
+    )
     result.metrics["prior_scale"] = scale.as_dict()
     from rqcli.runs import write_metrics
 
@@ -254,8 +312,17 @@ def customize(
     return result
 
 
-def build_model(algo: str, task: Task, addon: AddOn, prior: PriorPolicy, hp: dict, seed: int,
-                run_dir: Path | None, channel: str = "addon", omega: float = 1.0):
+def build_model(
+    algo: str,
+    task: Task,
+    addon: AddOn,
+    prior: PriorPolicy,
+    hp: dict,
+    seed: int,
+    run_dir: Path | None,
+    channel: str = "addon",
+    omega: float = 1.0,
+):
     """The SB3 model of a customization method: residual, a baseline, or ``full`` (no prior)."""
     from stable_baselines3 import SAC
 
@@ -265,8 +332,15 @@ def build_model(algo: str, task: Task, addon: AddOn, prior: PriorPolicy, hp: dic
     from rqcli.baselines import BASELINE_CLASSES
 
     n_envs = int(hp.get("n_envs", 1))
-    env = make_vec_env(task, addon, channel=channel, n_envs=n_envs, seed=seed, omega=omega,
-                       subprocess=task.family == "highway")
+    env = make_vec_env(
+        task,
+        addon,
+        channel=channel,
+        n_envs=n_envs,
+        seed=seed,
+        omega=omega,
+        subprocess=task.family == "highway",
+    )
     action_dim = env.action_space.shape[0] if isinstance(env.action_space, gym.spaces.Box) else None
     special = {"omega_prime", "alpha_hat", "warmstart_steps", "warmstart_scale"}
     kwargs = algo_kwargs({k: v for k, v in hp.items() if k not in special}, action_dim)
@@ -275,11 +349,20 @@ def build_model(algo: str, task: Task, addon: AddOn, prior: PriorPolicy, hp: dic
     w, a_hat = hp["omega_prime"], hp.get("alpha_hat", 1.0)
     try:
         if algo == "residual-dqn":
-            return ResidualSoftDQN(policy, env, prior=prior, omega_prime=w, alpha_hat=float(a_hat), **kwargs)
+            return ResidualSoftDQN(
+                policy, env, prior=prior, omega_prime=w, alpha_hat=float(a_hat), **kwargs
+            )
         if algo == "residual-sac":
-            return ResidualSAC(policy, env, prior=prior, omega_prime=w, alpha_hat=a_hat,
-                               warmstart_steps=int(hp.get("warmstart_steps", 0)),
-                               warmstart_scale=float(hp.get("warmstart_scale", 1.0)), **kwargs)
+            return ResidualSAC(
+                policy,
+                env,
+                prior=prior,
+                omega_prime=w,
+                alpha_hat=a_hat,
+                warmstart_steps=int(hp.get("warmstart_steps", 0)),
+                warmstart_scale=float(hp.get("warmstart_scale", 1.0)),
+                **kwargs,
+            )
         if algo == "soft-dqn":
             return SoftDQN(policy, env, alpha=float(a_hat), **kwargs)
         if algo == "sac":

@@ -24,12 +24,28 @@ from rqcli.tasks import get_task
 
 # env steps for the prior and for each customization, per task: sized so that the CartPole demo
 # finishes in < 10 minutes on a 2-core CPU machine (the paper uses 1e5 for both on CartPole)
-DEMO_BUDGETS = {"cartpole": 50_000, "mountaincar": 50_000, "highway-fast": 20_000, "highway": 20_000,
-                "parking": 100_000, "hopper": 100_000, "ant": 100_000, "humanoid": 100_000}
+DEMO_BUDGETS = {
+    "cartpole": 50_000,
+    "mountaincar": 50_000,
+    "highway-fast": 20_000,
+    "highway": 20_000,
+    "parking": 100_000,
+    "hopper": 100_000,
+    "ant": 100_000,
+    "humanoid": 100_000,
+}
 
 
-def run_demo(task: str = "cartpole", out: str | Path = "runs/demo", timesteps: int | None = None, seed: int = 0,
-             episodes: int = 200, progress: bool = True, console=None, gif_steps: int = 300) -> dict[str, Any]:
+def run_demo(
+    task: str = "cartpole",
+    out: str | Path = "runs/demo",
+    timesteps: int | None = None,
+    seed: int = 0,
+    episodes: int = 200,
+    progress: bool = True,
+    console=None,
+    gif_steps: int = 300,
+) -> dict[str, Any]:
     from rqcli.compare import compare, make_progress
     from rqcli.plots import trajectory_plot
     from rqcli.render import render_episodes
@@ -38,7 +54,9 @@ def run_demo(task: str = "cartpole", out: str | Path = "runs/demo", timesteps: i
     t_start = time.time()
     task_obj = get_task(task)
     if task_obj.default_addon is None:
-        raise RQError(f"task '{task_obj.name}' has no default add-on; the demo runs on the paper's tasks (rq envs)")
+        raise RQError(
+            f"task '{task_obj.name}' has no default add-on; the demo runs on the paper's tasks (rq envs)"
+        )
     if episodes < 1:
         raise RQError("--episodes must be at least 1")
     out = Path(out)
@@ -57,17 +75,34 @@ def run_demo(task: str = "cartpole", out: str | Path = "runs/demo", timesteps: i
             shutil.rmtree(prior_dir)
         t0 = time.time()
         if console is not None:
-            console.print(f"[bold]1/4[/] training a {algo} prior on {task_obj.name}'s basic reward ({budget} steps)")
-        train_prior(task_obj, algo, timesteps=budget, seed=seed, out=prior_dir, eval_episodes=0, progress=progress)
+            console.print(
+                f"[bold]1/4[/] training a {algo} prior on {task_obj.name}'s basic reward ({budget} steps)"
+            )
+        train_prior(
+            task_obj,
+            algo,
+            timesteps=budget,
+            seed=seed,
+            out=prior_dir,
+            eval_episodes=0,
+            progress=progress,
+        )
         timings["prior"] = time.time() - t0
     prior = prior_dir / "model.zip"
 
     if console is not None:
-        console.print(f"[bold]2-3/4[/] customizing (residual) and the greedy baseline, {budget} steps each; "
-                      f"evaluating over {episodes} episodes")
+        console.print(
+            f"[bold]2-3/4[/] customizing (residual) and the greedy baseline, {budget} steps each; "
+            f"evaluating over {episodes} episodes"
+        )
     t0 = time.time()
-    kwargs = dict(methods=("prior", "residual", "greedy"), timesteps=budget, seeds=(seed,), episodes=episodes,
-                  out=out / "compare")
+    kwargs = dict(
+        methods=("prior", "residual", "greedy"),
+        timesteps=budget,
+        seeds=(seed,),
+        episodes=episodes,
+        out=out / "compare",
+    )
     if progress:
         with make_progress(console=console) as bar:
             results = compare(task_obj, prior, addon, progress=bar, **kwargs)
@@ -79,10 +114,22 @@ def run_demo(task: str = "cartpole", out: str | Path = "runs/demo", timesteps: i
         console.print("[bold]4/4[/] pictures and report")
     residual = out / "compare" / "runs" / f"residual_{seed}" / "model.zip"
     t0 = time.time()
-    traj = trajectory_plot({"prior": prior, "customized (residual)": residual}, task_obj, episodes=1, seed=seed,
-                           out=out / "trajectories.png")
-    gif = render_episodes(residual, task_obj, episodes=1, seed=seed, out=out / "customized.gif",
-                          max_steps=gif_steps, every=2)
+    traj = trajectory_plot(
+        {"prior": prior, "customized (residual)": residual},
+        task_obj,
+        episodes=1,
+        seed=seed,
+        out=out / "trajectories.png",
+    )
+    gif = render_episodes(
+        residual,
+        task_obj,
+        episodes=1,
+        seed=seed,
+        out=out / "customized.gif",
+        max_steps=gif_steps,
+        every=2,
+    )
     timings["pictures"] = time.time() - t0
     timings["total"] = time.time() - t_start
     report = _report(task_obj, results, out, budget, episodes, traj, gif, timings)
@@ -97,17 +144,32 @@ def _report(task, results, out: Path, budget: int, episodes: int, traj, gif, tim
     def rel(p) -> str:
         return str(Path(p).resolve().relative_to(out.resolve())) if p else ""
 
-    lines = [f"# rq demo: {task.name}", "",
-             f"A {'soft-DQN' if results['settings'].get('timesteps') else ''} prior trained on the basic reward "
-             f"({task.basic_text}) for {budget} steps, customized by residual Q-learning with the add-on "
-             f"`{task.addon_text}` ({budget} steps), against the greedy baseline (appendix F.1) with the same "
-             f"budget; all evaluated on the same {episodes} episodes.", "", "## Results", "",
-             table.split("\n", 1)[1] if table.startswith("#") else table, ""]
+    lines = [
+        f"# rq demo: {task.name}",
+        "",
+        f"A {'soft-DQN' if results['settings'].get('timesteps') else ''} prior trained on the basic reward "
+        f"({task.basic_text}) for {budget} steps, customized by residual Q-learning with the add-on "
+        f"`{task.addon_text}` ({budget} steps), against the greedy baseline (appendix F.1) with the same "
+        f"budget; all evaluated on the same {episodes} episodes.",
+        "",
+        "## Results",
+        "",
+        table.split("\n", 1)[1] if table.startswith("#") else table,
+        "",
+    ]
     if files.get("curves"):
         lines += ["## Learning curves", "", f"![learning curves]({rel(files['curves'])})", ""]
     if files.get("bars"):
         lines += [f"![metrics]({rel(files['bars'])})", ""]
-    lines += ["## Behaviour", "", f"![trajectories]({rel(traj['path'])})", "",
-              f"![customized policy]({rel(gif.path)})", "", "## Wall time", ""]
+    lines += [
+        "## Behaviour",
+        "",
+        f"![trajectories]({rel(traj['path'])})",
+        "",
+        f"![customized policy]({rel(gif.path)})",
+        "",
+        "## Wall time",
+        "",
+    ]
     lines += [f"- {k}: {v:.0f} s" for k, v in timings.items()]
     return "\n".join(lines) + "\n"

@@ -34,12 +34,26 @@ from rqcli.runs import new_run_dir, save_model_atomic, write_metrics, write_run_
 from rqcli.tasks import Task, get_task
 from rqcli.training import RunResult, algo_class, check_timesteps, final_evaluation
 
-GEN_FAMILIES = {"soft-dqn": "soft-dqn", "dqn": "soft-dqn", "sac": "sac", "ppo": "ppo", "a2c": "ppo", "td3": "sac",
-                "residual-dqn": "soft-dqn", "residual-sac": "sac"}
+GEN_FAMILIES = {
+    "soft-dqn": "soft-dqn",
+    "dqn": "soft-dqn",
+    "sac": "sac",
+    "ppo": "ppo",
+    "a2c": "ppo",
+    "td3": "sac",
+    "residual-dqn": "soft-dqn",
+    "residual-sac": "sac",
+}
 
 
-def collect_demos(expert: str | Path, task: str | Task, episodes: int, seed: int = 0,
-                  deterministic: bool = True, out: str | Path | None = None):
+def collect_demos(
+    expert: str | Path,
+    task: str | Task,
+    episodes: int,
+    seed: int = 0,
+    deterministic: bool = True,
+    out: str | Path | None = None,
+):
     """Roll out ``expert`` for ``episodes`` episodes; returns imitation TrajectoryWithRew list."""
     from imitation.data import rollout
 
@@ -49,8 +63,14 @@ def collect_demos(expert: str | Path, task: str | Task, episodes: int, seed: int
     model = load_model(expert, task)
     venv = make_vec_env(task, channel="basic", n_envs=1, seed=seed)
     trajs = rollout.rollout(
-        model, venv, rollout.make_sample_until(min_episodes=episodes), rng=np.random.default_rng(seed),
-        unwrap=False, exclude_infos=True, deterministic_policy=deterministic, verbose=False,
+        model,
+        venv,
+        rollout.make_sample_until(min_episodes=episodes),
+        rng=np.random.default_rng(seed),
+        unwrap=False,
+        exclude_infos=True,
+        deterministic_policy=deterministic,
+        verbose=False,
     )
     trajs = list(trajs)[:episodes]
     if out is not None:
@@ -79,7 +99,9 @@ def load_demos(path: str | Path):
 
     p = Path(path)
     if not p.exists():
-        raise RQError(f"demonstrations not found: {path} (make them with `rq demos EXPERT.zip --task T --out FILE`)")
+        raise RQError(
+            f"demonstrations not found: {path} (make them with `rq demos EXPERT.zip --task T --out FILE`)"
+        )
     try:
         return list(serialize.load(p))
     except Exception as exc:  # noqa: BLE001
@@ -89,15 +111,21 @@ def load_demos(path: str | Path):
 def demo_stats(trajs) -> dict[str, Any]:
     lengths = [len(t.acts) for t in trajs]
     returns = [float(np.sum(t.rews)) for t in trajs]
-    return {"episodes": len(trajs), "transitions": int(sum(lengths)), "mean_length": float(np.mean(lengths)),
-            "mean_return": float(np.mean(returns))}
+    return {
+        "episodes": len(trajs),
+        "transitions": int(sum(lengths)),
+        "mean_length": float(np.mean(lengths)),
+        "mean_return": float(np.mean(returns)),
+    }
 
 
 def _check_demo_spaces(trajs, task: Task, source: str) -> None:
     obs_space, act_space = task.spaces()
     obs_shape = np.asarray(trajs[0].obs).shape[1:]
     if tuple(obs_shape) != tuple(obs_space.shape):
-        raise RQError(f"demonstrations {source} have observations of shape {obs_shape}, task '{task.name}' needs {obs_space.shape}")
+        raise RQError(
+            f"demonstrations {source} have observations of shape {obs_shape}, task '{task.name}' needs {obs_space.shape}"
+        )
 
 
 def _demos(task: Task, expert, demos, demo_episodes: int, seed: int):
@@ -121,10 +149,21 @@ def _start_run(task, method, seed, out, runs_root, config, command) -> Path:
     return run_dir
 
 
-def train_gail(task: str | Task, expert: str | Path | None = None, demos: str | Path | None = None,
-               timesteps: int | None = None, seed: int = 0, out=None, runs_root="runs", hp=None,
-               config_file=None, gen_algo: str | None = None, progress: bool = True, eval_episodes: int = 20,
-               command=None) -> RunResult:
+def train_gail(
+    task: str | Task,
+    expert: str | Path | None = None,
+    demos: str | Path | None = None,
+    timesteps: int | None = None,
+    seed: int = 0,
+    out=None,
+    runs_root="runs",
+    hp=None,
+    config_file=None,
+    gen_algo: str | None = None,
+    progress: bool = True,
+    eval_episodes: int = 20,
+    command=None,
+) -> RunResult:
     from imitation.algorithms.adversarial.gail import GAIL
     from imitation.rewards.reward_nets import BasicRewardNet
     from imitation.util.networks import RunningNorm
@@ -144,17 +183,37 @@ def train_gail(task: str | Task, expert: str | Path | None = None, demos: str | 
         # (it evaluates generator log-probs every discriminator batch), so no gSDE here.
         gen_hp["use_sde"] = False
     trajs = _demos(task, expert, demos, int(ghp.get("demo_episodes", 100)), seed)
-    config = {"kind": "prior", "method": "gail", "task": task.name, "env_id": task.env_id, "algo": gen_algo,
-              "seed": seed, "timesteps": total, "expert": str(expert) if expert else None,
-              "demos": str(demos) if demos else None, "demo_stats": demo_stats(trajs),
-              "gail": yaml_safe(ghp), "generator_hyperparams": yaml_safe(gen_hp),
-              "variable_horizon": "imitation allow_variable_horizon=True (see rqcli/imitation_priors.py)"}
+    config = {
+        "kind": "prior",
+        "method": "gail",
+        "task": task.name,
+        "env_id": task.env_id,
+        "algo": gen_algo,
+        "seed": seed,
+        "timesteps": total,
+        "expert": str(expert) if expert else None,
+        "demos": str(demos) if demos else None,
+        "demo_stats": demo_stats(trajs),
+        "gail": yaml_safe(ghp),
+        "generator_hyperparams": yaml_safe(gen_hp),
+        "variable_horizon": "imitation allow_variable_horizon=True (see rqcli/imitation_priors.py)",
+    }
     run_dir = _start_run(task, "gail", seed, out, runs_root, config, command)
     venv = make_vec_env(task, channel="basic", n_envs=int(gen_hp.get("n_envs", 1)), seed=seed)
-    action_dim = venv.action_space.shape[0] if isinstance(venv.action_space, gym.spaces.Box) else None
-    gen = cls(gen_hp.get("policy", "MlpPolicy"), venv, seed=seed, verbose=0, device="cpu",
-              **algo_kwargs(gen_hp, action_dim))
-    reward_net = BasicRewardNet(venv.observation_space, venv.action_space, normalize_input_layer=RunningNorm)
+    action_dim = (
+        venv.action_space.shape[0] if isinstance(venv.action_space, gym.spaces.Box) else None
+    )
+    gen = cls(
+        gen_hp.get("policy", "MlpPolicy"),
+        venv,
+        seed=seed,
+        verbose=0,
+        device="cpu",
+        **algo_kwargs(gen_hp, action_dim),
+    )
+    reward_net = BasicRewardNet(
+        venv.observation_space, venv.action_space, normalize_input_layer=RunningNorm
+    )
     on_policy = gen_algo in ("ppo", "a2c")
     # a batch can't exceed the demonstrations (tiny test runs); recorded in metrics.json
     demo_batch_size = min(int(ghp.get("demo_batch_size", 1024)), demo_stats(trajs)["transitions"])
@@ -166,9 +225,14 @@ def train_gail(task: str | Task, expert: str | Path | None = None, demos: str | 
         demo_batch_size=demo_batch_size,
         gen_replay_buffer_capacity=int(ghp.get("gen_replay_buffer_capacity", 2048)),
         n_disc_updates_per_round=int(ghp.get("n_disc_updates_per_round", 4)),
-        venv=venv, gen_algo=gen, reward_net=reward_net, allow_variable_horizon=True,
+        venv=venv,
+        gen_algo=gen,
+        reward_net=reward_net,
+        allow_variable_horizon=True,
         gen_train_timesteps=None if on_policy else int(ghp.get("gen_train_timesteps", 2048)),
-        log_dir=str(run_dir / "gail_logs"), init_tensorboard=False, custom_logger=_quiet_logger(run_dir / "gail_logs"),
+        log_dir=str(run_dir / "gail_logs"),
+        init_tensorboard=False,
+        custom_logger=_quiet_logger(run_dir / "gail_logs"),
     )
     bar = _RoundProgress(total, f"{task.name} gail/{gen_algo}") if progress else None
     start = time.time()
@@ -178,25 +242,52 @@ def train_gail(task: str | Task, expert: str | Path | None = None, demos: str | 
     wall = time.time() - start
     model_path = run_dir / "model.zip"
     save_model_atomic(gen, model_path)
-    metrics = {"task": task.name, "method": "gail", "algo": gen_algo, "seed": seed,
-               "timesteps": int(gen.num_timesteps), "train_wall_time_s": round(wall, 2),
-               "demo_stats": demo_stats(trajs), "demo_batch_size": demo_batch_size,
-               "eval": final_evaluation(gen, task, episodes=eval_episodes) if eval_episodes else None}
+    metrics = {
+        "task": task.name,
+        "method": "gail",
+        "algo": gen_algo,
+        "seed": seed,
+        "timesteps": int(gen.num_timesteps),
+        "train_wall_time_s": round(wall, 2),
+        "demo_stats": demo_stats(trajs),
+        "demo_batch_size": demo_batch_size,
+        "eval": final_evaluation(gen, task, episodes=eval_episodes) if eval_episodes else None,
+    }
     write_metrics(run_dir, metrics)
     return RunResult(run_dir, model_path, metrics, wall)
 
 
-def train_bc(task: str | Task, expert=None, demos=None, seed: int = 0, out=None, runs_root="runs", hp=None,
-             config_file=None, progress: bool = True, eval_episodes: int = 20, command=None) -> RunResult:
+def train_bc(
+    task: str | Task,
+    expert=None,
+    demos=None,
+    seed: int = 0,
+    out=None,
+    runs_root="runs",
+    hp=None,
+    config_file=None,
+    progress: bool = True,
+    eval_episodes: int = 20,
+    command=None,
+) -> RunResult:
     from imitation.algorithms.bc import BC
     from stable_baselines3 import PPO
 
     task = get_task(task) if isinstance(task, str) else task
     bhp = resolve_hyperparams("bc", task.name, config_file, hp)
     trajs = _demos(task, expert, demos, int(bhp.get("demo_episodes", 100)), seed)
-    config = {"kind": "prior", "method": "bc", "task": task.name, "env_id": task.env_id, "algo": "ppo",
-              "seed": seed, "expert": str(expert) if expert else None, "demos": str(demos) if demos else None,
-              "demo_stats": demo_stats(trajs), "bc": yaml_safe(bhp)}
+    config = {
+        "kind": "prior",
+        "method": "bc",
+        "task": task.name,
+        "env_id": task.env_id,
+        "algo": "ppo",
+        "seed": seed,
+        "expert": str(expert) if expert else None,
+        "demos": str(demos) if demos else None,
+        "demo_stats": demo_stats(trajs),
+        "bc": yaml_safe(bhp),
+    }
     run_dir = _start_run(task, "bc", seed, out, runs_root, config, command)
     venv = make_vec_env(task, channel="basic", n_envs=1, seed=seed)
     kwargs = algo_kwargs({k: v for k, v in bhp.items() if k == "policy_kwargs"})
@@ -204,18 +295,30 @@ def train_bc(task: str | Task, expert=None, demos=None, seed: int = 0, out=None,
     ppo = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **kwargs)
     from imitation.data import rollout
 
-    bc = BC(observation_space=venv.observation_space, action_space=venv.action_space,
-            rng=np.random.default_rng(seed), policy=ppo.policy, demonstrations=rollout.flatten_trajectories(trajs),
-            batch_size=min(int(bhp.get("batch_size", 64)), demo_stats(trajs)["transitions"]), device="cpu",
-            custom_logger=_quiet_logger(run_dir / "bc_logs"))
+    bc = BC(
+        observation_space=venv.observation_space,
+        action_space=venv.action_space,
+        rng=np.random.default_rng(seed),
+        policy=ppo.policy,
+        demonstrations=rollout.flatten_trajectories(trajs),
+        batch_size=min(int(bhp.get("batch_size", 64)), demo_stats(trajs)["transitions"]),
+        device="cpu",
+        custom_logger=_quiet_logger(run_dir / "bc_logs"),
+    )
     start = time.time()
     bc.train(n_epochs=int(bhp.get("n_epochs", 10)), progress_bar=progress, log_interval=10**9)
     wall = time.time() - start
     model_path = run_dir / "model.zip"
     save_model_atomic(ppo, model_path)
-    metrics = {"task": task.name, "method": "bc", "algo": "ppo", "seed": seed, "train_wall_time_s": round(wall, 2),
-               "demo_stats": demo_stats(trajs),
-               "eval": final_evaluation(ppo, task, episodes=eval_episodes) if eval_episodes else None}
+    metrics = {
+        "task": task.name,
+        "method": "bc",
+        "algo": "ppo",
+        "seed": seed,
+        "train_wall_time_s": round(wall, 2),
+        "demo_stats": demo_stats(trajs),
+        "eval": final_evaluation(ppo, task, episodes=eval_episodes) if eval_episodes else None,
+    }
     write_metrics(run_dir, metrics)
     return RunResult(run_dir, model_path, metrics, wall)
 
@@ -237,8 +340,13 @@ class _RoundProgress:
             TimeRemainingColumn,
         )
 
-        self._p = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                           TextColumn("steps ETA"), TimeRemainingColumn())
+        self._p = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("steps ETA"),
+            TimeRemainingColumn(),
+        )
         self._p.start()
         self._t = self._p.add_task(description, total=total)
 

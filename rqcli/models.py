@@ -28,8 +28,15 @@ def algo_classes() -> dict[str, type]:
     from rqcli.algos.soft_dqn import SoftDQN
 
     classes: dict[str, type] = {
-        "dqn": DQN, "ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3, "ddpg": DDPG,
-        "soft-dqn": SoftDQN, "residual-dqn": ResidualSoftDQN, "residual-sac": ResidualSAC,
+        "dqn": DQN,
+        "ppo": PPO,
+        "a2c": A2C,
+        "sac": SAC,
+        "td3": TD3,
+        "ddpg": DDPG,
+        "soft-dqn": SoftDQN,
+        "residual-dqn": ResidualSoftDQN,
+        "residual-sac": ResidualSAC,
     }
     try:
         from rqcli.baselines import BASELINE_CLASSES
@@ -48,7 +55,9 @@ def read_zip_data(path: str | Path) -> dict[str, Any]:
         with zipfile.ZipFile(p) as zf:
             return json.loads(zf.read("data"))
     except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, OSError) as exc:
-        raise RQError(f"{path} is not a readable stable-baselines3 zip ({type(exc).__name__}: {exc})") from None
+        raise RQError(
+            f"{path} is not a readable stable-baselines3 zip ({type(exc).__name__}: {exc})"
+        ) from None
 
 
 def detect_algo(data: dict[str, Any]) -> str:
@@ -60,7 +69,11 @@ def detect_algo(data: dict[str, Any]) -> str:
     if "sac" in module:
         return "sac"
     if "td3" in module:
-        return "ddpg" if data.get("policy_delay") == 1 and data.get("target_noise_clip") == 0.0 else "td3"
+        return (
+            "ddpg"
+            if data.get("policy_delay") == 1 and data.get("target_noise_clip") == 0.0
+            else "td3"
+        )
     if "common.policies" in module or "imitation" in module:
         return "ppo" if "clip_range" in data else "a2c"
     raise RQError(f"cannot tell which algorithm saved this zip (policy module '{module}')")
@@ -78,9 +91,13 @@ def _task_signature(space: gym.Space) -> tuple:
     return ("box", tuple(space.shape), str(space.dtype))
 
 
-def check_spaces(data: dict[str, Any], obs_space: gym.Space, act_space: gym.Space, path: str | Path) -> None:
-    for what, entry, space in (("observation", data.get("observation_space"), obs_space),
-                               ("action", data.get("action_space"), act_space)):
+def check_spaces(
+    data: dict[str, Any], obs_space: gym.Space, act_space: gym.Space, path: str | Path
+) -> None:
+    for what, entry, space in (
+        ("observation", data.get("observation_space"), obs_space),
+        ("action", data.get("action_space"), act_space),
+    ):
         if not isinstance(entry, dict):
             continue
         saved, wanted = _space_signature(entry), _task_signature(space)
@@ -143,7 +160,13 @@ def load_policy_weights(cls, path, task, custom: dict, device: str = "cpu"):
     import inspect
 
     accepted = set(inspect.signature(cls.__init__).parameters)
-    keep = {k: data[k] for k in ("alpha", "alpha_hat", "omega_prime", "use_sde") if k in data and k in accepted}
-    model = cls("MlpPolicy", env, device=device, policy_kwargs=data.get("policy_kwargs") or {}, **keep)
+    keep = {
+        k: data[k]
+        for k in ("alpha", "alpha_hat", "omega_prime", "use_sde")
+        if k in data and k in accepted
+    }
+    model = cls(
+        "MlpPolicy", env, device=device, policy_kwargs=data.get("policy_kwargs") or {}, **keep
+    )
     model.policy.load_state_dict(weights)
     return model

@@ -43,8 +43,10 @@ class GaussianParams:
 
     def split(self, n: int) -> tuple[GaussianParams, GaussianParams]:
         """Rows [:n] and [n:] (one network pass for two batches)."""
-        return (GaussianParams(self.loc[:n], self.scale[:n], self.squashed, self.env_units),
-                GaussianParams(self.loc[n:], self.scale[n:], self.squashed, self.env_units))
+        return (
+            GaussianParams(self.loc[:n], self.scale[:n], self.squashed, self.env_units),
+            GaussianParams(self.loc[n:], self.scale[n:], self.squashed, self.env_units),
+        )
 
 
 def _normal_log_density(x: th.Tensor, loc: th.Tensor, scale: th.Tensor) -> th.Tensor:
@@ -54,8 +56,16 @@ def _normal_log_density(x: th.Tensor, loc: th.Tensor, scale: th.Tensor) -> th.Te
 class PriorPolicy:
     """``log pi`` of a frozen SB3 model. Discrete: ``log_prob_all``; both: ``log_prob``."""
 
-    def __init__(self, model, algo: str, temperature: float | None = None, std: float | None = None,
-                 obs_rms=None, clip_obs: float = 10.0, source: str = ""):
+    def __init__(
+        self,
+        model,
+        algo: str,
+        temperature: float | None = None,
+        std: float | None = None,
+        obs_rms=None,
+        clip_obs: float = 10.0,
+        source: str = "",
+    ):
         self.model, self.algo, self.source = model, algo, source
         self.action_space = model.action_space
         self.observation_space = model.observation_space
@@ -67,7 +77,9 @@ class PriorPolicy:
             p.requires_grad_(False)
         if algo in ("soft-dqn", "dqn"):
             alpha = getattr(model, "alpha", None) if algo == "soft-dqn" else None
-            self.temperature = float(temperature if temperature is not None else (alpha if alpha is not None else -1))
+            self.temperature = float(
+                temperature if temperature is not None else (alpha if alpha is not None else -1)
+            )
             if self.temperature <= 0:
                 raise RQError(
                     "a plain DQN prior has no policy distribution; give --prior-temperature T "
@@ -129,7 +141,11 @@ class PriorPolicy:
             return self._log_prob(obs, actions)
 
     def _log_prob(self, obs, actions) -> th.Tensor:
-        a = actions if isinstance(actions, th.Tensor) else th.as_tensor(np.asarray(actions), device=self.device)
+        a = (
+            actions
+            if isinstance(actions, th.Tensor)
+            else th.as_tensor(np.asarray(actions), device=self.device)
+        )
         if self.discrete:  # log_prob_all / gaussian_params normalize the observations themselves
             return self.log_prob_all(obs).gather(1, a.long().reshape(-1, 1)).squeeze(1)
         return self.gaussian_log_prob(self.gaussian_params(obs), a)
@@ -146,11 +162,17 @@ class PriorPolicy:
                 return GaussianParams(normal.loc, normal.scale, squashed=True, env_units=False)
             if self.algo in ("td3", "ddpg"):
                 mu = self.model.policy.actor(t)
-                return GaussianParams(mu, th.full_like(mu, float(self.std)), squashed=False, env_units=False)
+                return GaussianParams(
+                    mu, th.full_like(mu, float(self.std)), squashed=False, env_units=False
+                )
             dist = self.model.policy.get_distribution(t)
             squashed = getattr(dist, "bijector", None) is not None
-            return GaussianParams(dist.distribution.loc, dist.distribution.scale, squashed=squashed,
-                                  env_units=not squashed)
+            return GaussianParams(
+                dist.distribution.loc,
+                dist.distribution.scale,
+                squashed=squashed,
+                env_units=not squashed,
+            )
 
     def gaussian_log_prob(self, params: GaussianParams, actions: th.Tensor) -> th.Tensor:
         """(B,) log pi(a|s) from :meth:`gaussian_params`; differentiable w.r.t. ``actions``."""
@@ -159,8 +181,10 @@ class PriorPolicy:
             # tanh-squashed Gaussian: u = atanh(a) with a clipped inside (-1, 1), so +-1 stays finite
             a = th.clamp(a, -1 + LOG_PROB_EPS, 1 - LOG_PROB_EPS)
             u = th.atanh(a)
-            return (_normal_log_density(u, params.loc, params.scale)
-                    - th.log(1 - a.pow(2) + LOG_PROB_EPS)).sum(dim=1)
+            return (
+                _normal_log_density(u, params.loc, params.scale)
+                - th.log(1 - a.pow(2) + LOG_PROB_EPS)
+            ).sum(dim=1)
         if params.env_units:  # PPO / A2C Gaussians live in env units: unscale from [-1, 1]
             a = self._low + 0.5 * (a + 1.0) * (self._high - self._low)
         return _normal_log_density(a, params.loc, params.scale).sum(dim=1)
@@ -170,12 +194,20 @@ class PriorPolicy:
         """The prior's own action (on normalized observations when it has VecNormalize stats)."""
         obs = np.asarray(obs, dtype=np.float32)
         if self.obs_rms is not None:
-            obs = np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8), -self.clip_obs, self.clip_obs)
+            obs = np.clip(
+                (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8),
+                -self.clip_obs,
+                self.clip_obs,
+            )
             obs = obs.astype(np.float32)
         return self.model.predict(obs, deterministic=deterministic)
 
     def describe(self) -> str:
-        extra = f", temperature {self.temperature}" if self.discrete and self.algo in ("soft-dqn", "dqn") else ""
+        extra = (
+            f", temperature {self.temperature}"
+            if self.discrete and self.algo in ("soft-dqn", "dqn")
+            else ""
+        )
         extra += f", std {self.std}" if self.std else ""
         return f"{self.algo} prior{extra} ({self.source})"
 
@@ -186,33 +218,68 @@ def _load_vecnormalize(path: Path):
         return None, 10.0
     with candidate.open("rb") as f:
         vn = pickle.load(f)
-    return getattr(vn, "obs_rms", None) if getattr(vn, "norm_obs", True) else None, float(getattr(vn, "clip_obs", 10.0))
+    return getattr(vn, "obs_rms", None) if getattr(vn, "norm_obs", True) else None, float(
+        getattr(vn, "clip_obs", 10.0)
+    )
 
 
-def load_prior(path: str | Path, task=None, temperature: float | None = None, std: float | None = None,
-               algo: str | None = None) -> PriorPolicy:
+def load_prior(
+    path: str | Path,
+    task=None,
+    temperature: float | None = None,
+    std: float | None = None,
+    algo: str | None = None,
+) -> PriorPolicy:
     """A zip on disk -> PriorPolicy (space-checked against ``task`` when given)."""
     from rqcli.models import load_model
 
     path = Path(path)
     model = load_model(path, task=task, algo=algo)
     obs_rms, clip = _load_vecnormalize(path)
-    return PriorPolicy(model, model.rq_loaded_algo, temperature=temperature, std=std, obs_rms=obs_rms,
-                       clip_obs=clip, source=str(path))
+    return PriorPolicy(
+        model,
+        model.rq_loaded_algo,
+        temperature=temperature,
+        std=std,
+        obs_rms=obs_rms,
+        clip_obs=clip,
+        source=str(path),
+    )
 
 
-def prior_from_bytes(blob: bytes, algo: str, temperature=None, std=None, obs_space=None, act_space=None,
-                     device: str = "cpu", obs_norm: dict | None = None) -> PriorPolicy:
+def prior_from_bytes(
+    blob: bytes,
+    algo: str,
+    temperature=None,
+    std=None,
+    obs_space=None,
+    act_space=None,
+    device: str = "cpu",
+    obs_norm: dict | None = None,
+) -> PriorPolicy:
     """Re-create a prior stored inside a customized zip (``obs_norm``: its VecNormalize stats)."""
     from rqcli.models import algo_classes
 
-    custom = {"observation_space": obs_space, "action_space": act_space} if obs_space is not None else None
+    custom = (
+        {"observation_space": obs_space, "action_space": act_space}
+        if obs_space is not None
+        else None
+    )
     model = algo_classes()[algo].load(io.BytesIO(blob), device=device, custom_objects=custom)
     obs_rms, clip = None, 10.0
     if obs_norm:
         from types import SimpleNamespace
 
-        obs_rms = SimpleNamespace(mean=np.asarray(obs_norm["mean"]), var=np.asarray(obs_norm["var"]))
+        obs_rms = SimpleNamespace(
+            mean=np.asarray(obs_norm["mean"]), var=np.asarray(obs_norm["var"])
+        )
         clip = float(obs_norm.get("clip_obs", 10.0))
-    return PriorPolicy(model, algo, temperature=temperature, std=std, obs_rms=obs_rms, clip_obs=clip,
-                       source="embedded")
+    return PriorPolicy(
+        model,
+        algo,
+        temperature=temperature,
+        std=std,
+        obs_rms=obs_rms,
+        clip_obs=clip,
+        source="embedded",
+    )

@@ -79,7 +79,9 @@ def bars_plot(results: Mapping[str, Any], out: str | os.PathLike) -> Path:
         ax.grid(axis="y", alpha=0.3)
     for ax in axes[n:]:
         ax.set_visible(False)
-    fig.suptitle(f"{results['task']}: mean ± std over seeds (one-run rows: over episodes)", fontsize=10)
+    fig.suptitle(
+        f"{results['task']}: mean ± std over seeds (one-run rows: over episodes)", fontsize=10
+    )
     return _save(fig, out)
 
 
@@ -98,8 +100,9 @@ def rolling_mean(values: Sequence[float], window: int) -> np.ndarray:
     return out
 
 
-def seed_band(curves: Sequence[tuple[np.ndarray, np.ndarray]], points: int = 200
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+def seed_band(
+    curves: Sequence[tuple[np.ndarray, np.ndarray]], points: int = 200
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """(x, y) per seed -> (grid, mean, std) over seeds on a common step grid.
 
     The grid spans the steps every seed covers (no extrapolation); if the seeds do not
@@ -118,11 +121,18 @@ def seed_band(curves: Sequence[tuple[np.ndarray, np.ndarray]], points: int = 200
     return grid, ys.mean(axis=0), ys.std(axis=0, ddof=1) if len(ys) > 1 else np.zeros(len(grid))
 
 
-def curves_plot(curves: Mapping[str, Sequence[Sequence[Mapping[str, Any]]]], out: str | os.PathLike,
-                labels: Mapping[str, str] | None = None, reference: Mapping[str, Mapping[str, float]] | None = None,
-                window: int = 20, keys: Sequence[tuple[str, str]] = (("basic_return", "basic return"),
-                                                                    ("addon_return", "add-on return")),
-                title: str = "") -> Path:
+def curves_plot(
+    curves: Mapping[str, Sequence[Sequence[Mapping[str, Any]]]],
+    out: str | os.PathLike,
+    labels: Mapping[str, str] | None = None,
+    reference: Mapping[str, Mapping[str, float]] | None = None,
+    window: int = 20,
+    keys: Sequence[tuple[str, str]] = (
+        ("basic_return", "basic return"),
+        ("addon_return", "add-on return"),
+    ),
+    title: str = "",
+) -> Path:
     """``curves[method]`` = one list of learning-curve rows per seed (``runs.read_curve``).
 
     ``reference[name][key]`` draws a dashed horizontal line (e.g. the prior's eval return).
@@ -135,8 +145,11 @@ def curves_plot(curves: Mapping[str, Sequence[Sequence[Mapping[str, Any]]]], out
         for method, seeds in curves.items():
             per_seed = []
             for rows in seeds:
-                pts = [(r["timesteps"], r[key]) for r in rows
-                       if r.get("timesteps") is not None and r.get(key) is not None]
+                pts = [
+                    (r["timesteps"], r[key])
+                    for r in rows
+                    if r.get("timesteps") is not None and r.get(key) is not None
+                ]
                 if not pts:
                     continue
                 x = np.asarray([p[0] for p in pts], dtype=np.float64)
@@ -147,16 +160,30 @@ def curves_plot(curves: Mapping[str, Sequence[Sequence[Mapping[str, Any]]]], out
                 continue
             grid, mean, std = band
             n = len(per_seed)
-            ax.plot(grid, mean, color=colors[method], label=f"{labels.get(method, method)} ({n} seed{'s' * (n > 1)})")
+            ax.plot(
+                grid,
+                mean,
+                color=colors[method],
+                label=f"{labels.get(method, method)} ({n} seed{'s' * (n > 1)})",
+            )
             if n > 1:
-                ax.fill_between(grid, mean - std, mean + std, color=colors[method], alpha=0.2, linewidth=0)
+                ax.fill_between(
+                    grid, mean - std, mean + std, color=colors[method], alpha=0.2, linewidth=0
+                )
         for i, (ref_name, values) in enumerate((reference or {}).items()):
             if values.get(key) is not None:
-                ax.axhline(values[key], color="black", linestyle=("--", ":", "-.")[i % 3], linewidth=1,
-                           label=f"{ref_name} (eval)")
+                ax.axhline(
+                    values[key],
+                    color="black",
+                    linestyle=("--", ":", "-.")[i % 3],
+                    linewidth=1,
+                    label=f"{ref_name} (eval)",
+                )
         ax.set_xlabel("env steps")
         ax.set_ylabel(f"{name} per training episode")
-        ax.set_title(f"{name} (rolling mean over {window} episodes; band: ±1 std over seeds)", fontsize=9)
+        ax.set_title(
+            f"{name} (rolling mean over {window} episodes; band: ±1 std over seeds)", fontsize=9
+        )
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
@@ -174,15 +201,26 @@ def scatter_plot(results: Mapping[str, Any], out: str | os.PathLike) -> Path:
     ax = fig.subplots()
     for m in methods:
         entry = results["results"][m]
-        pts = [(r["summary"]["basic_return"]["mean"], r["summary"]["addon_return"]["mean"])
-               for r in entry["per_seed"]
-               if r["summary"]["basic_return"]["mean"] is not None and r["summary"]["addon_return"]["mean"] is not None]
+        pts = [
+            (r["summary"]["basic_return"]["mean"], r["summary"]["addon_return"]["mean"])
+            for r in entry["per_seed"]
+            if r["summary"]["basic_return"]["mean"] is not None
+            and r["summary"]["addon_return"]["mean"] is not None
+        ]
         if not pts:
             continue
         one_run = entry.get("kind") != "trained"
-        ax.scatter([p[0] for p in pts], [p[1] for p in pts], color=colors[m], label=_label(results, m),
-                   marker="*" if one_run else "o", s=140 if one_run else 45, edgecolor="black", linewidth=0.5,
-                   zorder=3)
+        ax.scatter(
+            [p[0] for p in pts],
+            [p[1] for p in pts],
+            color=colors[m],
+            label=_label(results, m),
+            marker="*" if one_run else "o",
+            s=140 if one_run else 45,
+            edgecolor="black",
+            linewidth=0.5,
+            zorder=3,
+        )
     ax.set_xlabel("basic return (mean over evaluation episodes)")
     ax.set_ylabel("add-on return (mean over evaluation episodes)")
     ax.set_title(f"{results['task']}: basic vs add-on, one point per method and seed", fontsize=10)

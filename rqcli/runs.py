@@ -26,8 +26,19 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from rqcli.io_utils import atomic_write_bytes, atomic_write_json, atomic_write_text
 
-PACKAGES = ("rqcli", "torch", "numpy", "gymnasium", "stable_baselines3", "sb3_contrib", "highway_env", "mujoco",
-            "imitation", "typer", "rich")
+PACKAGES = (
+    "rqcli",
+    "torch",
+    "numpy",
+    "gymnasium",
+    "stable_baselines3",
+    "sb3_contrib",
+    "highway_env",
+    "mujoco",
+    "imitation",
+    "typer",
+    "rich",
+)
 
 
 def versions_text() -> str:
@@ -54,7 +65,9 @@ def new_run_dir(root: str | Path, task: str, algo: str, seed: int) -> Path:
     return path
 
 
-def write_run_files(run_dir: Path, config: dict[str, Any], command: list[str] | None = None) -> None:
+def write_run_files(
+    run_dir: Path, config: dict[str, Any], command: list[str] | None = None
+) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(config, sort_keys=False))
     cmd = command if command is not None else sys.argv
@@ -86,7 +99,11 @@ class ChannelLogger(BaseCallback):
             ep = info.get("rq_episode")
             if ep is None:
                 continue
-            row = {"timesteps": int(self.num_timesteps), "time_s": round(time.time() - self._t0, 3), **ep}
+            row = {
+                "timesteps": int(self.num_timesteps),
+                "time_s": round(time.time() - self._t0, 3),
+                **ep,
+            }
             self.curve.append(row)
             self.recent.append(ep)
             for key, value in ep.items():
@@ -132,7 +149,9 @@ def read_curve(path: Path) -> list[dict]:
 class RichProgress(BaseCallback):
     """A rich progress bar: steps, episodes, mean return of the training channel, ETA."""
 
-    def __init__(self, total: int, description: str, channel_logger: ChannelLogger, channel: str = "basic"):
+    def __init__(
+        self, total: int, description: str, channel_logger: ChannelLogger, channel: str = "basic"
+    ):
         super().__init__()
         self.total, self.description, self.channel_logger = total, description, channel_logger
         self.channel = channel
@@ -149,20 +168,36 @@ class RichProgress(BaseCallback):
         )
 
         self._progress = Progress(
-            TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("steps"),
-            TextColumn("{task.fields[episodes]} ep"), TextColumn("{task.fields[ret]}"),
-            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), transient=False,
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("steps"),
+            TextColumn("{task.fields[episodes]} ep"),
+            TextColumn("{task.fields[ret]}"),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            transient=False,
         )
         self._progress.start()
-        self._task = self._progress.add_task(self.description, total=self.total, completed=self.num_timesteps,
-                                             episodes=len(self.channel_logger.curve), ret="")
+        self._task = self._progress.add_task(
+            self.description,
+            total=self.total,
+            completed=self.num_timesteps,
+            episodes=len(self.channel_logger.curve),
+            ret="",
+        )
 
     def _on_step(self) -> bool:
         if self.n_calls % 50 == 0 or self.num_timesteps >= self.total:
             mean = self.channel_logger.mean_recent(f"{self.channel}_return")
             ret = f"{self.channel} return {mean:.2f}" if mean is not None else ""
-            self._progress.update(self._task, completed=self.num_timesteps, episodes=len(self.channel_logger.curve),
-                                  ret=ret)
+            self._progress.update(
+                self._task,
+                completed=self.num_timesteps,
+                episodes=len(self.channel_logger.curve),
+                ret=ret,
+            )
         return True
 
     def _on_training_end(self) -> None:
@@ -176,7 +211,11 @@ class Checkpointer(BaseCallback):
 
     def __init__(self, run_dir: Path, every: int, channel_logger: ChannelLogger):
         super().__init__()
-        self.dir, self.every, self.channel_logger = Path(run_dir) / "checkpoints", int(every), channel_logger
+        self.dir, self.every, self.channel_logger = (
+            Path(run_dir) / "checkpoints",
+            int(every),
+            channel_logger,
+        )
         self._last = 0
 
     def _on_training_start(self) -> None:
@@ -201,7 +240,9 @@ def save_checkpoint(model, ckpt_dir: Path, curve: list[dict]) -> None:
         written = tmp_rb if tmp_rb.exists() else Path(str(tmp_rb) + ".pkl")
         written.replace(ckpt_dir / "replay_buffer.pkl")
     write_curve(ckpt_dir / "learning_curve.csv", curve)
-    atomic_write_json(ckpt_dir / "state.json", {"num_timesteps": int(model.num_timesteps), "time": time.time()})
+    atomic_write_json(
+        ckpt_dir / "state.json", {"num_timesteps": int(model.num_timesteps), "time": time.time()}
+    )
 
 
 def save_model_atomic(model, path: Path) -> None:
@@ -214,6 +255,19 @@ def write_metrics(run_dir: Path, metrics: dict[str, Any]) -> None:
     atomic_write_json(Path(run_dir) / "metrics.json", metrics)
 
 
-__all__ = ["ChannelLogger", "Checkpointer", "RichProgress", "atomic_write_bytes", "json", "new_run_dir",
-           "read_config", "read_curve", "save_checkpoint", "save_model_atomic", "versions_text", "write_curve",
-           "write_metrics", "write_run_files"]
+__all__ = [
+    "ChannelLogger",
+    "Checkpointer",
+    "RichProgress",
+    "atomic_write_bytes",
+    "json",
+    "new_run_dir",
+    "read_config",
+    "read_curve",
+    "save_checkpoint",
+    "save_model_atomic",
+    "versions_text",
+    "write_curve",
+    "write_metrics",
+    "write_run_files",
+]

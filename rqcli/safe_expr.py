@@ -83,15 +83,17 @@ def _check(node: ast.AST, names: set[str]) -> None:
             raise ExpressionError(hint)
         if isinstance(sub, ast.Name):
             if sub.id.startswith("_"):
-                raise ExpressionError(f"name '{sub.id}' is not allowed (names may not start with '_')")
+                raise ExpressionError(
+                    f"name '{sub.id}' is not allowed (names may not start with '_')"
+                )
             if sub.id not in names and sub.id not in FUNCTIONS and sub.id not in CONSTANTS:
                 known = ", ".join(sorted(names))
-                raise ExpressionError(f"unknown name '{sub.id}'; available: {known} and functions {', '.join(FUNCTIONS)}")
+                raise ExpressionError(
+                    f"unknown name '{sub.id}'; available: {known} and functions {', '.join(FUNCTIONS)}"
+                )
         if isinstance(sub, ast.Call):
             if not isinstance(sub.func, ast.Name) or sub.func.id not in FUNCTIONS:
-                raise ExpressionError(
-                    f"only these functions may be called: {', '.join(FUNCTIONS)}"
-                )
+                raise ExpressionError(f"only these functions may be called: {', '.join(FUNCTIONS)}")
             if sub.keywords:
                 raise ExpressionError("keyword arguments are not allowed in calls")
         if isinstance(sub, ast.BinOp) and isinstance(sub.op, ast.Pow):
@@ -116,7 +118,9 @@ class SafeExpression:
         try:
             tree = ast.parse(self.source, mode="eval")
         except SyntaxError as exc:
-            raise ExpressionError(f"syntax error in expression at column {exc.offset}: {exc.msg}") from None
+            raise ExpressionError(
+                f"syntax error in expression at column {exc.offset}: {exc.msg}"
+            ) from None
         _check(tree, set(names))
         self._tree = tree.body
         self._evaluator = SimpleEval(functions=dict(FUNCTIONS), names={})
@@ -127,4 +131,6 @@ class SafeExpression:
             with np.errstate(all="ignore"):  # a NaN/inf result is reported by the caller
                 return self._evaluator.eval(self.source, previously_parsed=self._tree)
         except Exception as exc:  # noqa: BLE001 - any failure of user code is a user error
-            raise ExpressionError(f"evaluating '{self.source}' failed: {type(exc).__name__}: {exc}") from None
+            raise ExpressionError(
+                f"evaluating '{self.source}' failed: {type(exc).__name__}: {exc}"
+            ) from None

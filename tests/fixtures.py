@@ -62,12 +62,16 @@ def dqn_model(seed: int = 0, sharpen: float = 4.0, env=None):
     from stable_baselines3 import DQN
 
     env = env if env is not None else get_task("cartpole").make()
-    model = DQN("MlpPolicy", env, seed=seed, device="cpu", policy_kwargs=small_net(), buffer_size=1000)
+    model = DQN(
+        "MlpPolicy", env, seed=seed, device="cpu", policy_kwargs=small_net(), buffer_size=1000
+    )
     scale_layer(model.q_net.q_net[-1], sharpen)
     return model
 
 
-def onpolicy_model(algo: str = "ppo", task: str = "cartpole", seed: int = 0, sharpen: float = 1.0, env=None):
+def onpolicy_model(
+    algo: str = "ppo", task: str = "cartpole", seed: int = 0, sharpen: float = 1.0, env=None
+):
     from stable_baselines3 import A2C, PPO
 
     cls = {"ppo": PPO, "a2c": A2C}[algo]
@@ -90,8 +94,14 @@ def td3_model(algo: str = "td3", seed: int = 0, task: str = "mountaincar"):
     from stable_baselines3 import DDPG, TD3
 
     cls = {"td3": TD3, "ddpg": DDPG}[algo]
-    return cls("MlpPolicy", get_task(task).make(), seed=seed, device="cpu", policy_kwargs=small_net(),
-               buffer_size=1000)
+    return cls(
+        "MlpPolicy",
+        get_task(task).make(),
+        seed=seed,
+        device="cpu",
+        policy_kwargs=small_net(),
+        buffer_size=1000,
+    )
 
 
 def save(model, path: Path) -> Path:

@@ -55,7 +55,11 @@ def test_parking_forms_agree_on_violations():
         obs, _ = env.reset(seed=seed)
         goal = env.unwrapped.vehicle.goal
         lateral = np.array([-np.sin(goal.heading), np.cos(goal.heading)])
-        env.unwrapped.vehicle.position = goal.position + 2.0 * lateral - 6 * np.array([np.cos(goal.heading), np.sin(goal.heading)])
+        env.unwrapped.vehicle.position = (
+            goal.position
+            + 2.0 * lateral
+            - 6 * np.array([np.cos(goal.heading), np.sin(goal.heading)])
+        )
         env.unwrapped.vehicle.heading = goal.heading
         for _ in range(15):
             prev = env._obs
@@ -131,7 +135,10 @@ def test_cli_envs_and_addon_check_and_errors(tmp_path):
     runner = CliRunner()
     out = runner.invoke(app, ["envs", "--json"])
     assert out.exit_code == 0 and '"cartpole"' in out.output
-    out = runner.invoke(app, ["addon", "check", str(REWARDS_DIR / "cartpole_center.yaml"), "--json", "--steps", "30"])
+    out = runner.invoke(
+        app,
+        ["addon", "check", str(REWARDS_DIR / "cartpole_center.yaml"), "--json", "--steps", "30"],
+    )
     assert out.exit_code == 0 and '"mean"' in out.output
 
 
@@ -139,14 +146,19 @@ def _run_cli(*args):
     import subprocess
     import sys
 
-    return subprocess.run([sys.executable, "-m", "rqcli.cli", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "rqcli.cli", *args], capture_output=True, text=True, timeout=120
+    )
 
 
 @pytest.mark.parametrize(
     ("args", "message"),
     [
         (["addon", "check", "nope.yaml", "--task", "cartpole"], "not found"),
-        (["addon", "check", "rewards/cartpole_center.yaml", "--task", "nosuchtask"], "unknown task"),
+        (
+            ["addon", "check", "rewards/cartpole_center.yaml", "--task", "nosuchtask"],
+            "unknown task",
+        ),
         (["addon", "check", "EVIL", "--task", "cartpole"], "only these functions"),
         (["addon", "check", "NAN", "--task", "cartpole"], "finite"),
     ],

@@ -100,16 +100,38 @@ def sac_prior(sac_prior_path):
 
 
 def residual_dqn(prior, omega_prime=0.6, alpha_hat=0.8, **kw):
-    model = ResidualSoftDQN("MlpPolicy", CARTPOLE.make(), prior=prior, omega_prime=omega_prime, alpha_hat=alpha_hat,
-                            policy_kwargs=small_net(), buffer_size=100, learning_starts=0, device="cpu", seed=0, **kw)
+    model = ResidualSoftDQN(
+        "MlpPolicy",
+        CARTPOLE.make(),
+        prior=prior,
+        omega_prime=omega_prime,
+        alpha_hat=alpha_hat,
+        policy_kwargs=small_net(),
+        buffer_size=100,
+        learning_starts=0,
+        device="cpu",
+        seed=0,
+        **kw,
+    )
     scale_layer(model.q_net.q_net[-1], 5.0)
     perturb(model.q_net_target, 0.2)  # target != online: catches the wrong net being used
     return model
 
 
 def residual_sac(prior, omega_prime=0.4, alpha_hat=0.3, cls=ResidualSAC, **kw):
-    model = cls("MlpPolicy", MOUNTAINCAR.make(), prior=prior, omega_prime=omega_prime, alpha_hat=alpha_hat,
-                policy_kwargs=small_net(), buffer_size=100, learning_starts=0, device="cpu", seed=0, **kw)
+    model = cls(
+        "MlpPolicy",
+        MOUNTAINCAR.make(),
+        prior=prior,
+        omega_prime=omega_prime,
+        alpha_hat=alpha_hat,
+        policy_kwargs=small_net(),
+        buffer_size=100,
+        learning_starts=0,
+        device="cpu",
+        seed=0,
+        **kw,
+    )
     perturb(model.critic_target, 0.2)
     return model
 
@@ -154,7 +176,9 @@ def test_soft_dqn_action_logits_and_predict():
     with th.no_grad():
         q = model.q_net(_t(obs))
     th.testing.assert_close(model.action_logits(_t(obs)), q / 0.25)
-    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], q.argmax(dim=1).numpy())
+    np.testing.assert_array_equal(
+        model.predict(obs, deterministic=True)[0], q.argmax(dim=1).numpy()
+    )
     single, _ = model.predict(obs[0], deterministic=True)
     assert np.ndim(single) == 0 and int(single) == int(q[0].argmax())
 
@@ -236,7 +260,9 @@ def test_residual_dqn_deterministic_action_is_argmax_of_q_plus_prior_term(dqn_pr
         q = model.q_net(_t(obs))
         lp = dqn_prior.log_prob_all(obs)
     # pick omega' so both terms matter
-    model.omega_prime = float((q[:, 0] - q[:, 1]).abs().median() / (lp[:, 0] - lp[:, 1]).abs().median())
+    model.omega_prime = float(
+        (q[:, 0] - q[:, 1]).abs().median() / (lp[:, 0] - lp[:, 1]).abs().median()
+    )
     actions, _ = model.predict(obs, deterministic=True)
     expected = (q + model.omega_prime * lp).argmax(dim=1).numpy()
     np.testing.assert_array_equal(actions, expected)
@@ -249,7 +275,9 @@ def test_residual_dqn_samples_pi_hat(dqn_prior):
     assert model.exploration_rate == 0.0
     obs = np.repeat(cartpole_obs(1, seed=9), 4000, axis=0)
     with th.no_grad():
-        p = th.softmax((model.q_net(_t(obs[:1])) + 0.6 * dqn_prior.log_prob_all(obs[:1])) / 0.8, dim=1)[0, 1].item()
+        p = th.softmax(
+            (model.q_net(_t(obs[:1])) + 0.6 * dqn_prior.log_prob_all(obs[:1])) / 0.8, dim=1
+        )[0, 1].item()
     np.random.seed(0)
     th.manual_seed(0)
     actions, _ = model.predict(obs, deterministic=False)
@@ -266,13 +294,20 @@ def test_residual_dqn_with_zero_q_and_omega_equal_alpha_hat_is_the_prior(dqn_pri
     with th.no_grad():
         probs = th.softmax(model.action_logits(_t(obs)), dim=1)
     th.testing.assert_close(probs, dqn_prior.log_prob_all(obs).exp(), atol=1e-6, rtol=1e-5)
-    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0],
-                                  dqn_prior.log_prob_all(obs).argmax(dim=1).numpy())
+    np.testing.assert_array_equal(
+        model.predict(obs, deterministic=True)[0], dqn_prior.log_prob_all(obs).argmax(dim=1).numpy()
+    )
 
 
 def test_residual_dqn_without_prior_is_a_clear_error():
-    model = ResidualSoftDQN("MlpPolicy", CARTPOLE.make(), prior=None, policy_kwargs=small_net(), buffer_size=10,
-                            device="cpu")
+    model = ResidualSoftDQN(
+        "MlpPolicy",
+        CARTPOLE.make(),
+        prior=None,
+        policy_kwargs=small_net(),
+        buffer_size=10,
+        device="cpu",
+    )
     with pytest.raises(RQError, match="no prior"):
         model.predict(cartpole_obs(2), deterministic=True)
 
@@ -325,7 +360,9 @@ def test_residual_sac_actor_objective_and_its_gradient(sac_prior):
     actions = th.tensor([[-0.7], [-0.2], [0.0], [0.3], [0.6], [0.9]], requires_grad=True)
     log_prob = th.tensor([[0.1], [-0.5], [0.2], [0.9], [-1.0], [0.4]])
     ent = th.tensor(0.3)
-    model.prepare_batch(ReplayBufferSamples(obs, actions.detach(), _t(mountaincar_obs(B, seed=8)), DONES, REWARDS))
+    model.prepare_batch(
+        ReplayBufferSamples(obs, actions.detach(), _t(mountaincar_obs(B, seed=8)), DONES, REWARDS)
+    )
     got = model.actor_objective(obs, actions, log_prob, ent)
     got.backward()
     # alpha_hat log pi_hat - min_i Q_i(s,a) - omega' log pi(a|s), log pi written out by hand
@@ -364,10 +401,16 @@ def test_residual_sac_warm_start_scales_omega_before_warmstart_steps_only(sac_pr
     th.testing.assert_close(targets[0], targets[99])
     th.testing.assert_close(targets[100], targets[5000])
     log_pi_next = sac_prior.log_prob(batch.next_observations, NEXT_A).reshape(-1, 1)
-    th.testing.assert_close(targets[0] - targets[100], model.gamma * (1 - DONES) * (2.0 - 0.2) * log_pi_next,
-                            atol=1e-5, rtol=1e-4)
+    th.testing.assert_close(
+        targets[0] - targets[100],
+        model.gamma * (1 - DONES) * (2.0 - 0.2) * log_pi_next,
+        atol=1e-5,
+        rtol=1e-4,
+    )
     log_pi = sac_prior.log_prob(obs, NEXT_A).reshape(-1, 1)
-    th.testing.assert_close(objectives[0] - objectives[100], -(2.0 - 0.2) * log_pi.mean(), atol=1e-5, rtol=1e-4)
+    th.testing.assert_close(
+        objectives[0] - objectives[100], -(2.0 - 0.2) * log_pi.mean(), atol=1e-5, rtol=1e-4
+    )
     # no warm start: the same at every step
     plain = residual_sac(sac_prior, omega_prime=0.2)
     plain.num_timesteps = 0
@@ -375,8 +418,14 @@ def test_residual_sac_warm_start_scales_omega_before_warmstart_steps_only(sac_pr
 
 
 def test_residual_sac_without_prior_is_a_clear_error():
-    model = ResidualSAC("MlpPolicy", MOUNTAINCAR.make(), prior=None, policy_kwargs=small_net(), buffer_size=10,
-                        device="cpu")
+    model = ResidualSAC(
+        "MlpPolicy",
+        MOUNTAINCAR.make(),
+        prior=None,
+        policy_kwargs=small_net(),
+        buffer_size=10,
+        device="cpu",
+    )
     with pytest.raises(RQError, match="no prior"):
         model.prepare_batch(continuous_batch())
 
@@ -388,14 +437,24 @@ def test_hooked_sac_train_step_is_sb3_sac_train_step():
     models = []
     for cls in (SAC, HookedSAC):
         set_random_seed(0)
-        m = cls("MlpPolicy", MOUNTAINCAR.make(), seed=0, device="cpu", policy_kwargs=small_net(), buffer_size=100,
-                learning_starts=0)
+        m = cls(
+            "MlpPolicy",
+            MOUNTAINCAR.make(),
+            seed=0,
+            device="cpu",
+            policy_kwargs=small_net(),
+            buffer_size=100,
+            learning_starts=0,
+        )
         m.set_logger(configure(None, [""]))
         models.append(m)
     models[1].policy.load_state_dict(models[0].policy.state_dict())
     rng = np.random.default_rng(0)
     for _ in range(20):
-        o, o2 = mountaincar_obs(1, seed=int(rng.integers(1e6))), mountaincar_obs(1, seed=int(rng.integers(1e6)))
+        o, o2 = (
+            mountaincar_obs(1, seed=int(rng.integers(1e6))),
+            mountaincar_obs(1, seed=int(rng.integers(1e6))),
+        )
         a = rng.uniform(-1, 1, (1, 1)).astype(np.float32)
         r = np.array([rng.normal()])
         for m in models:
@@ -404,9 +463,13 @@ def test_hooked_sac_train_step_is_sb3_sac_train_step():
         np.random.seed(1)
         th.manual_seed(1)
         m.train(gradient_steps=3, batch_size=8)
-    assert (models[0].policy.state_dict()["critic.qf0.0.weight"] != models[0].critic_target.qf0[0].weight).any()
-    for (k, v), (k2, v2) in zip(models[0].policy.state_dict().items(), models[1].policy.state_dict().items(),
-                                strict=True):
+    assert (
+        models[0].policy.state_dict()["critic.qf0.0.weight"]
+        != models[0].critic_target.qf0[0].weight
+    ).any()
+    for (k, v), (k2, v2) in zip(
+        models[0].policy.state_dict().items(), models[1].policy.state_dict().items(), strict=True
+    ):
         assert k == k2
         th.testing.assert_close(v, v2, msg=k)
     th.testing.assert_close(models[0].log_ent_coef, models[1].log_ent_coef)
@@ -436,8 +499,17 @@ def test_greedy_dqn_target_and_policy(dqn_prior):
 
 
 def _baseline_dqn(cls, prior):
-    model = cls("MlpPolicy", CARTPOLE.make(), prior=prior, omega_prime=0.6, alpha_hat=0.8, policy_kwargs=small_net(),
-                buffer_size=100, device="cpu", seed=0)
+    model = cls(
+        "MlpPolicy",
+        CARTPOLE.make(),
+        prior=prior,
+        omega_prime=0.6,
+        alpha_hat=0.8,
+        policy_kwargs=small_net(),
+        buffer_size=100,
+        device="cpu",
+        seed=0,
+    )
     perturb(model.q_net_target, 0.3)
     return model
 
@@ -485,7 +557,9 @@ def test_likelihood_and_kl_reward_sac_targets(sac_prior):
     with th.no_grad():
         soft_v = min_q(kl.critic_target, batch.next_observations, NEXT_A) - 0.3 * NEXT_LP
         mean, log_std, _ = kl.actor.get_action_dist_params(obs)
-        log_cur = squashed_gaussian_log_prob(acts.clamp(-1 + 1e-6, 1 - 1e-6), mean, log_std).reshape(-1, 1)
+        log_cur = squashed_gaussian_log_prob(
+            acts.clamp(-1 + 1e-6, 1 - 1e-6), mean, log_std
+        ).reshape(-1, 1)
         expected = REWARDS - 0.4 * (log_cur - log_pi_a) + kl.gamma * (1 - DONES) * soft_v
         got = kl.td_target(batch, kl.gamma, ent)
     th.testing.assert_close(got, expected, atol=1e-3, rtol=1e-4)
@@ -500,7 +574,9 @@ def test_greedy_sac_actor_objective(sac_prior):
         got = model.actor_objective(obs, actions, log_prob, th.tensor(0.3))
         log_pi = sac_prior.log_prob(obs, actions).reshape(-1, 1)
         # E[(alpha_hat + lambda) log pi~ - Q~ - lambda log pi]
-        expected = ((0.3 + 0.4) * log_prob - min_q(model.critic, obs, actions) - 0.4 * log_pi).mean()
+        expected = (
+            (0.3 + 0.4) * log_prob - min_q(model.critic, obs, actions) - 0.4 * log_pi
+        ).mean()
     th.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
 
 
@@ -509,14 +585,24 @@ SAVE_CASES = ["residual-dqn", "residual-sac", *BASELINE_CLASSES]
 
 
 @pytest.mark.parametrize("name", SAVE_CASES)
-def test_save_load_keeps_predictions_and_embedded_prior(tmp_path, name, dqn_prior, dqn_prior_path, sac_prior,
-                                                        sac_prior_path):
+def test_save_load_keeps_predictions_and_embedded_prior(
+    tmp_path, name, dqn_prior, dqn_prior_path, sac_prior, sac_prior_path
+):
     discrete = name.endswith("-dqn")
     prior, prior_path = (dqn_prior, dqn_prior_path) if discrete else (sac_prior, sac_prior_path)
     task = CARTPOLE if discrete else MOUNTAINCAR
     cls = {"residual-dqn": ResidualSoftDQN, "residual-sac": ResidualSAC, **BASELINE_CLASSES}[name]
-    model = cls("MlpPolicy", task.make(), prior=prior, omega_prime=0.35, alpha_hat=0.45, policy_kwargs=small_net(),
-                buffer_size=100, device="cpu", seed=0)
+    model = cls(
+        "MlpPolicy",
+        task.make(),
+        prior=prior,
+        omega_prime=0.35,
+        alpha_hat=0.45,
+        policy_kwargs=small_net(),
+        buffer_size=100,
+        device="cpu",
+        seed=0,
+    )
     obs = cartpole_obs(64) if discrete else mountaincar_obs(64)
     before, _ = model.predict(obs, deterministic=True)
     path = tmp_path / "model.zip"
@@ -581,7 +667,9 @@ def test_weights_only_fallback_keeps_the_embedded_prior(tmp_path, dqn_prior, dqn
 
     model = residual_dqn(dqn_prior, omega_prime=0.5, alpha_hat=0.5)
     model.save(tmp_path / "model.zip")
-    broken = tmp_path / "broken.zip"  # an optimizer state this torch can't read: weights-only fallback
+    broken = (
+        tmp_path / "broken.zip"
+    )  # an optimizer state this torch can't read: weights-only fallback
     with zipfile.ZipFile(tmp_path / "model.zip") as zi, zipfile.ZipFile(broken, "w") as zo:
         for name in zi.namelist():
             zo.writestr(name, b"not a torch file" if "optimizer" in name else zi.read(name))
@@ -589,4 +677,6 @@ def test_weights_only_fallback_keeps_the_embedded_prior(tmp_path, dqn_prior, dqn
     assert getattr(loaded, "rq_weights_only", None)  # the fallback was taken
     assert loaded.prior is not None and loaded.prior_hash == file_hash(dqn_prior_path)
     obs = cartpole_obs(32)
-    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    np.testing.assert_array_equal(
+        loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
+    )

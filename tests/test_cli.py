@@ -11,8 +11,12 @@ from rqcli.demo import run_demo
 
 
 def _rq(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "rqcli.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "rqcli.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +30,12 @@ def test_demo_pipeline_writes_a_report(demo_dir):
     out, result = demo_dir
     report = (out / "report.md").read_text()
     assert "Residual-Q" in report and "Greedy" in report and "Prior" in report
-    for name in ("trajectories.png", "customized.gif", "compare/results.json", "compare/curves.png"):
+    for name in (
+        "trajectories.png",
+        "customized.gif",
+        "compare/results.json",
+        "compare/curves.png",
+    ):
         assert (out / name).stat().st_size > 0, name
     results = json.loads((out / "compare" / "results.json").read_text())
     assert set(results["results"]) == {"prior", "residual", "greedy"}
@@ -48,7 +57,12 @@ def test_eval_json_and_out(demo_dir, tmp_path):
     proc = _rq("eval", model, "--episodes", 4, "--json", "--out", tmp_path / "ev")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
-    assert summary["episodes"] == 4 and {"basic_return", "addon_return", "abs_x", "success_rate"} <= set(summary)
+    assert summary["episodes"] == 4 and {
+        "basic_return",
+        "addon_return",
+        "abs_x",
+        "success_rate",
+    } <= set(summary)
     assert json.loads((tmp_path / "ev" / "metrics.json").read_text()) == summary
     assert len((tmp_path / "ev" / "episodes.csv").read_text().strip().splitlines()) == 5
 
@@ -56,17 +70,41 @@ def test_eval_json_and_out(demo_dir, tmp_path):
 def test_plan_render_trajectories(demo_dir, tmp_path):
     out, _ = demo_dir
     prior = out / "prior" / "model.zip"
-    proc = _rq("plan", "--task", "cartpole", "--prior", prior, "--iterations", 4, "--horizon", 2, "--episodes", 2,
-               "--max-steps", 5, "--json")
+    proc = _rq(
+        "plan",
+        "--task",
+        "cartpole",
+        "--prior",
+        prior,
+        "--iterations",
+        4,
+        "--horizon",
+        2,
+        "--episodes",
+        2,
+        "--max-steps",
+        5,
+        "--json",
+    )
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     assert summary["episodes"] == 2 and summary["planner"]["iterations"] == 4
     assert summary["env_steps_per_decision"] > 0
     gif = tmp_path / "x.gif"
-    assert _rq("render", prior, "--out", gif, "--max-steps", 5).returncode == 0 and gif.stat().st_size > 0
+    assert (
+        _rq("render", prior, "--out", gif, "--max-steps", 5).returncode == 0
+        and gif.stat().st_size > 0
+    )
     png = tmp_path / "t.png"
-    proc = _rq("trajectories", f"prior={prior}", f"custom={out / 'compare/runs/residual_0/model.zip'}",
-               "--out", png, "--max-steps", 20)
+    proc = _rq(
+        "trajectories",
+        f"prior={prior}",
+        f"custom={out / 'compare/runs/residual_0/model.zip'}",
+        "--out",
+        png,
+        "--max-steps",
+        20,
+    )
     assert proc.returncode == 0, proc.stderr
     assert png.stat().st_size > 0
 
@@ -78,9 +116,15 @@ def test_plan_render_trajectories(demo_dir, tmp_path):
         (["plan", "--task", "cartpole", "--prior", "PRIOR", "--iterations", "0"], "at least 1"),
         (["eval", "PRIOR", "--episodes", "0"], "at least 1"),
         (["eval", "missing.zip"], "not found"),
-        (["compare", "--task", "cartpole", "--prior", "PRIOR", "--methods", "prior,magic"], "unknown method"),
+        (
+            ["compare", "--task", "cartpole", "--prior", "PRIOR", "--methods", "prior,magic"],
+            "unknown method",
+        ),
         (["compare", "--task", "cartpole", "--prior", "PRIOR", "--seeds", "a,b"], "--seeds"),
-        (["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--omega-prime", "0"], "must be > 0"),
+        (
+            ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--omega-prime", "0"],
+            "must be > 0",
+        ),
         (["train-prior", "--task", "nosuch"], "unknown task"),
         (["demo", "--task", "Pendulum-v1"], "no default add-on"),
     ],
@@ -96,7 +140,18 @@ def test_bad_input_exits_2(demo_dir, args, message):
 
 def test_help_lists_every_command():
     proc = _rq("--help")
-    for cmd in ("envs", "addon", "train-prior", "demos", "customize", "eval", "compare", "plan", "render",
-                "trajectories", "demo"):
+    for cmd in (
+        "envs",
+        "addon",
+        "train-prior",
+        "demos",
+        "customize",
+        "eval",
+        "compare",
+        "plan",
+        "render",
+        "trajectories",
+        "demo",
+    ):
         assert cmd in proc.stdout
     assert Path("README.md").exists()

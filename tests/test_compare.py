@@ -32,8 +32,16 @@ SEEDS = (0, 1)
 
 
 def _run(prior, out, **kw):
-    args = dict(methods=METHODS, timesteps=256, seeds=SEEDS, episodes=3, out=out, hp=HP, mcts_kwargs=MCTS,
-                mcts_episodes=2)
+    args = dict(
+        methods=METHODS,
+        timesteps=256,
+        seeds=SEEDS,
+        episodes=3,
+        out=out,
+        hp=HP,
+        mcts_kwargs=MCTS,
+        mcts_episodes=2,
+    )
     args.update(kw)
     return compare("cartpole", prior, ADDON, **args)
 
@@ -43,8 +51,15 @@ def prior_zip(tmp_path_factory):
     from rqcli.training import train_prior
 
     out = tmp_path_factory.mktemp("prior") / "soft_dqn"
-    result = train_prior("cartpole", "soft-dqn", timesteps=300, out=out, eval_episodes=0, progress=False,
-                         hp={"learning_starts": 50})
+    result = train_prior(
+        "cartpole",
+        "soft-dqn",
+        timesteps=300,
+        out=out,
+        eval_episodes=0,
+        progress=False,
+        hp={"learning_starts": 50},
+    )
     return result.model_path
 
 
@@ -53,7 +68,9 @@ def full(prior_zip, tmp_path_factory):
     """Every method, two seeds, three episodes; the progress callback's calls."""
     out = tmp_path_factory.mktemp("compare") / "cmp"
     calls = []
-    result = _run(prior_zip, out, progress=lambda done, total, what: calls.append((done, total, what)))
+    result = _run(
+        prior_zip, out, progress=lambda done, total, what: calls.append((done, total, what))
+    )
     return out, result, calls
 
 
@@ -86,7 +103,10 @@ def test_results_json_matches_eval_json(full):
     assert on_disk["methods"] == list(METHODS)
     assert set(on_disk["files"]) == {"results_json", "results_md", "bars", "curves", "scatter"}
     assert on_disk["settings"]["eval_seed"] == EVAL_SEED and on_disk["settings"]["episodes"] == 3
-    assert on_disk["settings"]["mcts"]["iterations"] == 3 and on_disk["settings"]["mcts"]["horizon"] == 2
+    assert (
+        on_disk["settings"]["mcts"]["iterations"] == 3
+        and on_disk["settings"]["mcts"]["horizon"] == 2
+    )
     keys = {"success_rate", "basic_return", "addon_return", "total_return", "abs_x"}
     for m in TRAINED:
         entry = on_disk["results"][m]
@@ -109,7 +129,9 @@ def test_results_json_matches_eval_json(full):
     assert prior["kind"] == "prior" and len(prior["per_seed"]) == 1
     ev = _eval(out, "prior")
     assert prior["aggregate"]["basic_return"]["std_over"] == "episodes"
-    assert prior["aggregate"]["basic_return"]["std"] == pytest.approx(ev["summary"]["basic_return"]["std"])
+    assert prior["aggregate"]["basic_return"]["std"] == pytest.approx(
+        ev["summary"]["basic_return"]["std"]
+    )
     mcts = on_disk["results"]["mcts"]
     assert mcts["kind"] == "planner" and mcts["per_seed"][0]["summary"]["episodes"] == 2
 
@@ -139,7 +161,9 @@ def test_progress_reports_units(full):
     assert calls[-1][0] == total
     assert [d for d, _, _ in calls] == sorted(d for d, _, _ in calls)
     text = " ".join(w for _, _, w in calls)
-    assert "Residual-Q seed 1: training" in text and "evaluating" in text and "Residual MCTS" in text
+    assert (
+        "Residual-Q seed 1: training" in text and "evaluating" in text and "Residual MCTS" in text
+    )
 
 
 def test_rerun_skips_finished_work(full, tmp_path, monkeypatch):
@@ -181,11 +205,15 @@ def test_resume_evaluates_or_retrains(full, tmp_path, monkeypatch):
     assert not (runs / "greedy_1" / "stale.txt").exists()
     assert _eval(out, "residual_1")["summary"] == _eval(full[0], "residual_1")["summary"]
     assert (runs / "greedy_1" / "eval.json").exists()
-    assert result["results"]["greedy"]["per_seed"][1]["summary"] == _eval(out, "greedy_1")["summary"]
+    assert (
+        result["results"]["greedy"]["per_seed"][1]["summary"] == _eval(out, "greedy_1")["summary"]
+    )
 
     # other evaluation settings: the trained models are re-evaluated, never retrained
     monkeypatch.setattr(customize_mod, "customize", lambda *a, **k: pytest.fail("retrained"))
-    more = _run(full[1]["settings"]["prior"], out, episodes=4, methods=("prior", "residual"), plots=False)
+    more = _run(
+        full[1]["settings"]["prior"], out, episodes=4, methods=("prior", "residual"), plots=False
+    )
     assert more["results"]["residual"]["per_seed"][0]["summary"]["episodes"] == 4
     assert _eval(out, "residual_0")["summary"]["episodes"] == 4
 
@@ -212,10 +240,14 @@ def test_interrupted_compare_keeps_finished_results(prior_zip, tmp_path, monkeyp
     assert (out / "runs" / "prior" / "eval.json").exists()
     assert (out / "runs" / "residual_0" / "eval.json").exists()
     partial = json.loads((out / "results.json").read_text())
-    assert partial["results"]["residual"]["per_seed"] and not partial["results"]["greedy"]["per_seed"]
+    assert (
+        partial["results"]["residual"]["per_seed"] and not partial["results"]["greedy"]["per_seed"]
+    )
     assert "Not finished yet" in (out / "results.md").read_text()
 
-    monkeypatch.setattr(customize_mod, "customize", lambda *a, **k: (calls.append(k["method"]), real(*a, **k))[1])
+    monkeypatch.setattr(
+        customize_mod, "customize", lambda *a, **k: (calls.append(k["method"]), real(*a, **k))[1]
+    )
     result = _run(prior_zip, out, methods=("prior", "residual", "greedy"), seeds=(0,))
     assert calls == ["residual", "greedy", "greedy"]
     assert result["results"]["greedy"]["per_seed"][0]["summary"]["episodes"] == 3
@@ -258,11 +290,18 @@ def test_bad_input(prior_zip, tmp_path, monkeypatch):
 
 
 def test_aggregate_and_iqm():
-    summaries = [{"success_rate": 1.0, "basic_return": {"mean": 1.0, "std": 0.5}},
-                 {"success_rate": 0.5, "basic_return": {"mean": 3.0, "std": 0.1}}]
+    summaries = [
+        {"success_rate": 1.0, "basic_return": {"mean": 1.0, "std": 0.5}},
+        {"success_rate": 0.5, "basic_return": {"mean": 3.0, "std": 0.1}},
+    ]
     agg = aggregate(summaries, ["success_rate", "basic_return", "abs_x"])
-    assert agg["basic_return"] == {"mean": 2.0, "std": pytest.approx(math.sqrt(2.0)), "n": 2, "std_over": "seeds",
-                                   "values": [1.0, 3.0]}
+    assert agg["basic_return"] == {
+        "mean": 2.0,
+        "std": pytest.approx(math.sqrt(2.0)),
+        "n": 2,
+        "std_over": "seeds",
+        "values": [1.0, 3.0],
+    }
     assert agg["success_rate"]["mean"] == 0.75 and agg["abs_x"]["mean"] is None
     one = aggregate(summaries[1:], ["success_rate", "basic_return"])
     assert one["basic_return"]["std"] == 0.1 and one["basic_return"]["std_over"] == "episodes"

@@ -35,7 +35,12 @@ CARTPOLE = get_task("cartpole")
 MOUNTAINCAR = get_task("mountaincar")
 CART_ADDON = REPO / "rewards" / "cartpole_center.yaml"
 MC_ADDON = REPO / "rewards" / "mountaincar_no_negative.py"
-SAC_HP = {"batch_size": 32, "gradient_steps": 2, "train_freq": 16, "policy_kwargs": "dict(net_arch=[16, 16])"}
+SAC_HP = {
+    "batch_size": 32,
+    "gradient_steps": 2,
+    "train_freq": 16,
+    "policy_kwargs": "dict(net_arch=[16, 16])",
+}
 DQN_HP = {"learning_starts": 50, "train_freq": 50, "gradient_steps": 2}
 
 
@@ -43,16 +48,29 @@ DQN_HP = {"learning_starts": 50, "train_freq": 50, "gradient_steps": 2}
 def priors(tmp_path_factory):
     folder = tmp_path_factory.mktemp("priors")
     # an rq prior with its run directory (config.yaml: task and hyperparameters come from it)
-    run = train_prior("cartpole", "soft-dqn", timesteps=200, eval_episodes=0, progress=False, out=folder / "soft",
-                      hp=["policy_kwargs=dict(net_arch=[16, 16])", "learning_starts=100", "train_freq=50",
-                          "gradient_steps=2"])
+    run = train_prior(
+        "cartpole",
+        "soft-dqn",
+        timesteps=200,
+        eval_episodes=0,
+        progress=False,
+        out=folder / "soft",
+        hp=[
+            "policy_kwargs=dict(net_arch=[16, 16])",
+            "learning_starts=100",
+            "train_freq=50",
+            "gradient_steps=2",
+        ],
+    )
     return {
         "soft": run.model_path,
         # bare zips (no run directory): the task must be given, hyperparameters come from the yml files
         "sac": save(sac_model(), folder / "sac" / "sac.zip"),
         "dqn": save(dqn_model(), folder / "dqn" / "dqn.zip"),
         "td3": save(td3_model(), folder / "td3" / "td3.zip"),
-        "soft_bare": save(soft_dqn_model(alpha=0.5, sharpen=3.0), folder / "soft_bare" / "soft.zip"),
+        "soft_bare": save(
+            soft_dqn_model(alpha=0.5, sharpen=3.0), folder / "soft_bare" / "soft.zip"
+        ),
     }
 
 
@@ -62,8 +80,17 @@ def _config(run_dir):
 
 def test_customize_soft_dqn_cartpole_prior(tmp_path, priors):
     scales = []
-    result = customize(priors["soft"], CART_ADDON, timesteps=200, out=tmp_path / "run", eval_episodes=0,
-                       progress=False, hp=DQN_HP, on_scale=scales.append, command=["rq", "customize"])
+    result = customize(
+        priors["soft"],
+        CART_ADDON,
+        timesteps=200,
+        out=tmp_path / "run",
+        eval_episodes=0,
+        progress=False,
+        hp=DQN_HP,
+        on_scale=scales.append,
+        command=["rq", "customize"],
+    )
     model = load_model(result.model_path, CARTPOLE)
     assert type(model).__name__ == "ResidualSoftDQN" and model.rq_loaded_algo == "residual-dqn"
     assert model.num_timesteps == 200
@@ -77,7 +104,11 @@ def test_customize_soft_dqn_cartpole_prior(tmp_path, priors):
     # Table 4 (cartpole): omega' = alpha_hat = 1
     assert model.omega_prime == 1.0 and model.alpha_hat == 1.0
     cfg = _config(result.run_dir)
-    assert cfg["kind"] == "customized" and cfg["method"] == "residual" and cfg["algo"] == "residual-dqn"
+    assert (
+        cfg["kind"] == "customized"
+        and cfg["method"] == "residual"
+        and cfg["algo"] == "residual-dqn"
+    )
     assert cfg["task"] == "cartpole"  # inferred from the prior's run directory
     assert cfg["prior_sha256"] == file_hash(priors["soft"]) and cfg["prior_algo"] == "soft-dqn"
     assert cfg["prior_temperature"] == 1.0
@@ -86,7 +117,9 @@ def test_customize_soft_dqn_cartpole_prior(tmp_path, priors):
     assert cfg["hyperparams"]["policy_kwargs"] == "dict(net_arch=[16, 16])"  # the prior's own
     assert cfg["hyperparams"]["learning_starts"] == 50  # --hp on top
     assert cfg["channel"] == "addon" and cfg["addon"].endswith("cartpole_center.yaml")
-    assert len(scales) == 1 and cfg["prior_scale"]["prior_gap"] == pytest.approx(scales[0].prior_gap)
+    assert len(scales) == 1 and cfg["prior_scale"]["prior_gap"] == pytest.approx(
+        scales[0].prior_gap
+    )
     metrics = json.loads((result.run_dir / "metrics.json").read_text())
     assert metrics["prior_scale"]["omega_prime"] == 1.0 and metrics["timesteps"] == 200
     # the residual learned from the add-on channel: the training curve records add-on returns
@@ -97,8 +130,16 @@ def test_customize_soft_dqn_cartpole_prior(tmp_path, priors):
 
 
 def test_customize_sac_mountaincar_prior_uses_table4_defaults(tmp_path, priors):
-    result = customize(priors["sac"], MC_ADDON, task="mountaincar", timesteps=200, out=tmp_path / "run",
-                       eval_episodes=0, progress=False, hp=SAC_HP)
+    result = customize(
+        priors["sac"],
+        MC_ADDON,
+        task="mountaincar",
+        timesteps=200,
+        out=tmp_path / "run",
+        eval_episodes=0,
+        progress=False,
+        hp=SAC_HP,
+    )
     model = load_model(result.model_path, MOUNTAINCAR)
     assert type(model).__name__ == "ResidualSAC" and model.rq_loaded_algo == "residual-sac"
     assert model.prior is not None and model.prior.algo == "sac"
@@ -121,11 +162,24 @@ def test_customize_sac_mountaincar_prior_uses_table4_defaults(tmp_path, priors):
 
 
 def test_explicit_omega_alpha_and_warm_start_are_used(tmp_path, priors):
-    result = customize(priors["sac"], MC_ADDON, task="mountaincar", omega_prime=0.3, alpha_hat=0.05,
-                       warmstart_steps=1000, warmstart_scale=4.0, timesteps=100, out=tmp_path / "run",
-                       eval_episodes=0, progress=False, hp=SAC_HP)
+    result = customize(
+        priors["sac"],
+        MC_ADDON,
+        task="mountaincar",
+        omega_prime=0.3,
+        alpha_hat=0.05,
+        warmstart_steps=1000,
+        warmstart_scale=4.0,
+        timesteps=100,
+        out=tmp_path / "run",
+        eval_episodes=0,
+        progress=False,
+        hp=SAC_HP,
+    )
     model = load_model(result.model_path)
-    assert model.omega_prime == pytest.approx(0.3) and float(model.ent_coef_tensor) == pytest.approx(0.05)
+    assert model.omega_prime == pytest.approx(0.3) and float(
+        model.ent_coef_tensor
+    ) == pytest.approx(0.05)
     assert model.warmstart_steps == 1000 and model.warmstart_scale == 4.0
     assert model.effective_omega_prime == pytest.approx(1.2)  # 100 steps < 1000: still warm
     hp = _config(result.run_dir)["hyperparams"]
@@ -133,8 +187,17 @@ def test_explicit_omega_alpha_and_warm_start_are_used(tmp_path, priors):
 
 
 def test_customize_with_td3_prior_and_std(tmp_path, priors):
-    result = customize(priors["td3"], MC_ADDON, task="mountaincar", prior_std=0.2, timesteps=100,
-                       out=tmp_path / "run", eval_episodes=0, progress=False, hp=SAC_HP)
+    result = customize(
+        priors["td3"],
+        MC_ADDON,
+        task="mountaincar",
+        prior_std=0.2,
+        timesteps=100,
+        out=tmp_path / "run",
+        eval_episodes=0,
+        progress=False,
+        hp=SAC_HP,
+    )
     model = load_model(result.model_path)
     assert model.prior.algo == "td3" and model.prior.std == pytest.approx(0.2)
     assert read_embedded_prior_meta(result.model_path)["std"] == pytest.approx(0.2)
@@ -146,8 +209,16 @@ def test_customized_run_resumes_with_its_prior(tmp_path, priors):
     from rqcli.training import resume
 
     out = tmp_path / "run"
-    customize(priors["soft"], CART_ADDON, timesteps=200, out=out, eval_episodes=0, progress=False, hp=DQN_HP,
-              checkpoint_every=100)
+    customize(
+        priors["soft"],
+        CART_ADDON,
+        timesteps=200,
+        out=out,
+        eval_episodes=0,
+        progress=False,
+        hp=DQN_HP,
+        checkpoint_every=100,
+    )
     ckpt = load_model(out / "checkpoints" / "model.zip", CARTPOLE)
     assert ckpt.prior is not None and ckpt.prior_hash == file_hash(priors["soft"])
     result = resume(out, progress=False, extra_timesteps=100)
@@ -165,7 +236,9 @@ def test_prior_gap_formula_on_a_fixed_batch(priors):
     lp = prior.log_prob_all(batch).numpy()
     # median over states of log pi(best|s) - mean_{a != best} log pi(a|s) (2 actions: the other one)
     expected = np.median(lp.max(axis=1) - lp.min(axis=1))
-    assert _prior_gap(prior, batch, np.random.default_rng(0)) == pytest.approx(float(expected), rel=1e-5)
+    assert _prior_gap(prior, batch, np.random.default_rng(0)) == pytest.approx(
+        float(expected), rel=1e-5
+    )
 
 
 def test_sharper_prior_has_a_larger_gap(priors):
@@ -190,7 +263,9 @@ def test_auto_omega_prime(priors):
     scale = measure_prior_scale(sharp, CARTPOLE, addon, "auto", 1.0, steps=300, seed=0)
     assert scale.auto and scale.omega_prime < 1.0  # not capped
     # omega' * gap = AUTO_RATIO * addon_range
-    assert scale.omega_prime * scale.prior_gap == pytest.approx(AUTO_RATIO * scale.addon_range, rel=1e-6)
+    assert scale.omega_prime * scale.prior_gap == pytest.approx(
+        AUTO_RATIO * scale.addon_range, rel=1e-6
+    )
     assert scale.ratio == pytest.approx(AUTO_RATIO, rel=1e-6) and not scale.dominated
     # a flat prior would need omega' > alpha_hat: capped at alpha_hat
     flat = load_prior(priors["soft_bare"], CARTPOLE, algo="dqn", temperature=100.0)
@@ -214,34 +289,60 @@ def test_measure_prior_scale_on_continuous_prior(tmp_path):
 
 
 def test_customize_auto_records_the_chosen_omega(tmp_path, priors):
-    result = customize(priors["soft"], CART_ADDON, omega_prime="auto", timesteps=60, out=tmp_path / "run",
-                       eval_episodes=0, progress=False, hp=DQN_HP)
+    result = customize(
+        priors["soft"],
+        CART_ADDON,
+        omega_prime="auto",
+        timesteps=60,
+        out=tmp_path / "run",
+        eval_episodes=0,
+        progress=False,
+        hp=DQN_HP,
+    )
     cfg = _config(result.run_dir)
     chosen = cfg["prior_scale"]["omega_prime"]
-    assert cfg["prior_scale"]["auto"] is True and cfg["hyperparams"]["omega_prime"] == pytest.approx(chosen)
+    assert cfg["prior_scale"]["auto"] is True and cfg["hyperparams"][
+        "omega_prime"
+    ] == pytest.approx(chosen)
     assert 0 < chosen <= 1.0  # capped at alpha_hat
     assert load_model(result.model_path).omega_prime == pytest.approx(chosen)
 
 
 # ---- bad input --------------------------------------------------------------------------------------
-@pytest.mark.parametrize("kwargs,message", [
-    (dict(omega_prime=0.0), "omega-prime must be > 0"),
-    (dict(omega_prime=-1.0), "omega-prime must be > 0"),
-    (dict(omega_prime="abc"), "omega-prime must be a positive number or 'auto'"),
-    (dict(alpha_hat=0.0), "alpha-hat must be > 0"),
-    (dict(alpha_hat="auto"), "only available for continuous actions"),
-    (dict(timesteps=0), "positive number"),
-    (dict(method="magic"), "unknown method"),
-])
+@pytest.mark.parametrize(
+    "kwargs,message",
+    [
+        (dict(omega_prime=0.0), "omega-prime must be > 0"),
+        (dict(omega_prime=-1.0), "omega-prime must be > 0"),
+        (dict(omega_prime="abc"), "omega-prime must be a positive number or 'auto'"),
+        (dict(alpha_hat=0.0), "alpha-hat must be > 0"),
+        (dict(alpha_hat="auto"), "only available for continuous actions"),
+        (dict(timesteps=0), "positive number"),
+        (dict(method="magic"), "unknown method"),
+    ],
+)
 def test_bad_customize_arguments(tmp_path, priors, kwargs, message):
     with pytest.raises(RQError, match=message):
-        customize(priors["soft"], CART_ADDON, out=tmp_path / "run", eval_episodes=0, progress=False, **kwargs)
+        customize(
+            priors["soft"],
+            CART_ADDON,
+            out=tmp_path / "run",
+            eval_episodes=0,
+            progress=False,
+            **kwargs,
+        )
     assert not (tmp_path / "run" / "model.zip").exists()
 
 
 def test_bad_priors_and_addons(tmp_path, priors):
     with pytest.raises(RQError, match="prior not found"):
-        customize(tmp_path / "missing.zip", CART_ADDON, task="cartpole", out=tmp_path / "a", progress=False)
+        customize(
+            tmp_path / "missing.zip",
+            CART_ADDON,
+            task="cartpole",
+            out=tmp_path / "a",
+            progress=False,
+        )
     with pytest.raises(RQError, match="written for task 'mountaincar'"):
         customize(priors["soft"], MC_ADDON, out=tmp_path / "b", progress=False)
     with pytest.raises(RQError, match="--prior-temperature"):
@@ -266,16 +367,47 @@ def test_bad_priors_and_addons(tmp_path, priors):
 def test_cli_customize_json(tmp_path, priors):
     out = tmp_path / "run"
     proc = subprocess.run(
-        [sys.executable, "-m", "rqcli.cli", "customize", str(priors["dqn"]), "--addon", str(CART_ADDON),
-         "--task", "cartpole", "--prior-temperature", "0.5", "--omega-prime", "0.7", "--timesteps", "60",
-         "--hp", "learning_starts=1000", "--eval-episodes", "0", "--out", str(out), "--json"],
-        capture_output=True, text=True, cwd=REPO, timeout=180)
+        [
+            sys.executable,
+            "-m",
+            "rqcli.cli",
+            "customize",
+            str(priors["dqn"]),
+            "--addon",
+            str(CART_ADDON),
+            "--task",
+            "cartpole",
+            "--prior-temperature",
+            "0.5",
+            "--omega-prime",
+            "0.7",
+            "--timesteps",
+            "60",
+            "--hp",
+            "learning_starts=1000",
+            "--eval-episodes",
+            "0",
+            "--out",
+            str(out),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=180,
+    )
     assert proc.returncode == 0, proc.stderr
     data = json.loads(proc.stdout)
     assert data["run_dir"] == str(out) and data["model"] == str(out / "model.zip")
     scale = data["prior_scale"]
-    assert scale["omega_prime"] == pytest.approx(0.7) and scale["prior_gap"] > 0 and scale["auto"] is False
-    assert scale["ratio"] == pytest.approx(0.7 * scale["prior_gap"] / scale["addon_range"], rel=1e-6)
+    assert (
+        scale["omega_prime"] == pytest.approx(0.7)
+        and scale["prior_gap"] > 0
+        and scale["auto"] is False
+    )
+    assert scale["ratio"] == pytest.approx(
+        0.7 * scale["prior_gap"] / scale["addon_range"], rel=1e-6
+    )
     cfg = _config(out)
     assert cfg["prior_algo"] == "dqn" and cfg["prior_temperature"] == 0.5
     model = load_model(out / "model.zip")
@@ -284,9 +416,24 @@ def test_cli_customize_json(tmp_path, priors):
 
 def test_cli_customize_bad_input_is_one_line(tmp_path, priors):
     proc = subprocess.run(
-        [sys.executable, "-m", "rqcli.cli", "customize", str(priors["dqn"]), "--addon", str(CART_ADDON),
-         "--task", "cartpole", "--out", str(tmp_path / "run")],
-        capture_output=True, text=True, cwd=REPO, timeout=120)
+        [
+            sys.executable,
+            "-m",
+            "rqcli.cli",
+            "customize",
+            str(priors["dqn"]),
+            "--addon",
+            str(CART_ADDON),
+            "--task",
+            "cartpole",
+            "--out",
+            str(tmp_path / "run"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=120,
+    )
     assert proc.returncode == 2
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and "--prior-temperature" in lines[0]

@@ -54,7 +54,9 @@ def test_soft_dqn_log_pi_is_log_softmax_of_q_over_stored_alpha(tmp_path):
     th.testing.assert_close(prior.log_prob(obs, acts), got[th.arange(64), th.as_tensor(acts)])
     # an explicit temperature overrides the stored alpha
     hot = load_prior(path, CARTPOLE, temperature=2.0)
-    th.testing.assert_close(hot.log_prob_all(obs), th.log_softmax(q / 2.0, dim=1), atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(
+        hot.log_prob_all(obs), th.log_softmax(q / 2.0, dim=1), atol=1e-5, rtol=1e-5
+    )
 
 
 def test_plain_dqn_needs_a_temperature_then_is_boltzmann(tmp_path):
@@ -69,7 +71,9 @@ def test_plain_dqn_needs_a_temperature_then_is_boltzmann(tmp_path):
     prior = load_prior(path, CARTPOLE, temperature=0.3)
     with th.no_grad():
         q = model.q_net(_t(obs))
-    th.testing.assert_close(prior.log_prob_all(obs), th.log_softmax(q / 0.3, dim=1), atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(
+        prior.log_prob_all(obs), th.log_softmax(q / 0.3, dim=1), atol=1e-5, rtol=1e-5
+    )
 
 
 # ---- PPO / A2C --------------------------------------------------------------------------------------
@@ -100,7 +104,11 @@ def test_ppo_gaussian_log_prob_of_normalized_action_is_log_prob_of_env_action(tm
     assert not prior.discrete
     space = task.spaces()[1]
     n = 40
-    obs = np.random.default_rng(3).uniform(-1, 1, size=(n, *task.spaces()[0].shape)).astype(np.float32)
+    obs = (
+        np.random.default_rng(3)
+        .uniform(-1, 1, size=(n, *task.spaces()[0].shape))
+        .astype(np.float32)
+    )
     a_norm = np.linspace(-1, 1, n, dtype=np.float32).reshape(n, 1)
     env_a = space.low + 0.5 * (a_norm + 1.0) * (space.high - space.low)  # the unscaled env action
     with th.no_grad():
@@ -134,8 +142,9 @@ def test_sac_log_prob_by_hand_and_finite_at_the_bounds(sac_prior):
     a = th.linspace(-0.95, 0.95, 9).reshape(9, 1)
     with th.no_grad():
         mean, log_std, _ = model.actor.get_action_dist_params(obs)
-    th.testing.assert_close(prior.log_prob(obs, a), squashed_gaussian_log_prob(a, mean, log_std),
-                            atol=1e-4, rtol=1e-5)
+    th.testing.assert_close(
+        prior.log_prob(obs, a), squashed_gaussian_log_prob(a, mean, log_std), atol=1e-4, rtol=1e-5
+    )
     edges = th.tensor([[1.0], [-1.0], [1.0], [-1.0]])
     lp = prior.log_prob(obs[:4], edges)
     assert th.isfinite(lp).all(), lp
@@ -179,14 +188,20 @@ def test_deterministic_prior_needs_std_then_is_gaussian(tmp_path, algo):
     a = th.linspace(-1, 1, 16).reshape(16, 1)
     with th.no_grad():
         mu = model.actor(obs)
-    th.testing.assert_close(prior.log_prob(obs, a), gaussian_log_prob(a, mu, 0.3), atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(
+        prior.log_prob(obs, a), gaussian_log_prob(a, mu, 0.3), atol=1e-5, rtol=1e-5
+    )
 
 
 # ---- shared properties -------------------------------------------------------------------------------
 @pytest.mark.parametrize("kind", ["soft-dqn", "dqn", "ppo", "a2c"])
 def test_log_prob_all_rows_are_distributions(tmp_path, kind):
-    model = {"soft-dqn": lambda: soft_dqn_model(alpha=0.2, sharpen=10.0), "dqn": dqn_model,
-             "ppo": lambda: onpolicy_model("ppo", sharpen=300.0), "a2c": lambda: onpolicy_model("a2c", sharpen=300.0)}[kind]()
+    model = {
+        "soft-dqn": lambda: soft_dqn_model(alpha=0.2, sharpen=10.0),
+        "dqn": dqn_model,
+        "ppo": lambda: onpolicy_model("ppo", sharpen=300.0),
+        "a2c": lambda: onpolicy_model("a2c", sharpen=300.0),
+    }[kind]()
     path = save(model, tmp_path / "m.zip")
     prior = load_prior(path, CARTPOLE, temperature=0.05 if kind == "dqn" else None)
     lp = prior.log_prob_all(cartpole_obs(100))
@@ -268,7 +283,9 @@ def test_zip_with_other_observation_bounds_loads_with_the_task(tmp_path):
     obs = cartpole_obs(16)
     with th.no_grad():
         q = model.q_net(_t(obs))
-    th.testing.assert_close(prior.log_prob_all(obs), th.log_softmax(q / 0.5, dim=1), atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(
+        prior.log_prob_all(obs), th.log_softmax(q / 0.5, dim=1), atol=1e-5, rtol=1e-5
+    )
 
 
 # ---- VecNormalize statistics -------------------------------------------------------------------------
@@ -320,7 +337,6 @@ def test_describe_names_algo_and_temperature(tmp_path):
     prior = load_prior(save(soft_dqn_model(alpha=0.25), tmp_path / "m.zip"), CARTPOLE)
     text = prior.describe()
     assert "soft-dqn" in text and "0.25" in text and "m.zip" in text
-
 
 
 def _vecnormalized_sac(folder):

@@ -15,7 +15,16 @@ from rqcli.tasks.parking import basic_from_obs, touches_bay_lines
 
 
 def test_registry_has_the_papers_tasks():
-    assert {"cartpole", "mountaincar", "highway", "highway-fast", "parking", "hopper", "ant", "humanoid"} <= set(TASKS)
+    assert {
+        "cartpole",
+        "mountaincar",
+        "highway",
+        "highway-fast",
+        "parking",
+        "hopper",
+        "ant",
+        "humanoid",
+    } <= set(TASKS)
 
 
 def test_unknown_task_is_a_clear_error():
@@ -33,7 +42,12 @@ def test_generic_env_id_is_a_task():
 
 
 def _step_cartpole_to(state, action=1):
-    env = make_env(TASKS["cartpole"], load_addon("rewards/cartpole_center.yaml"), channel="total", monitor=False)
+    env = make_env(
+        TASKS["cartpole"],
+        load_addon("rewards/cartpole_center.yaml"),
+        channel="total",
+        monitor=False,
+    )
     env.reset(seed=0)
     env.unwrapped.state = np.array(state, dtype=np.float64)
     obs, reward, term, trunc, info = env.step(action)
@@ -50,7 +64,9 @@ def test_cartpole_basic_and_addon_match_formulas():
 
 def test_cartpole_episode_metrics_and_success():
     task = TASKS["cartpole"]
-    env = RewardChannels(task.make(), task, load_addon("rewards/cartpole_center.yaml"), channel="addon")
+    env = RewardChannels(
+        task.make(), task, load_addon("rewards/cartpole_center.yaml"), channel="addon"
+    )
     env.reset(seed=3)
     xs, basics, addons = [], [], []
     while True:
@@ -70,7 +86,9 @@ def test_cartpole_episode_metrics_and_success():
 
 def test_mountaincar_channels():
     task = TASKS["mountaincar"]
-    env = make_env(task, load_addon("rewards/mountaincar_no_negative.py"), channel="addon", monitor=False)
+    env = make_env(
+        task, load_addon("rewards/mountaincar_no_negative.py"), channel="addon", monitor=False
+    )
     env.reset(seed=0)
     _, r_neg, _, _, info_neg = env.step(np.array([-0.5], dtype=np.float32))
     _, r_pos, _, _, info_pos = env.step(np.array([0.7], dtype=np.float32))
@@ -88,7 +106,9 @@ def test_mountaincar_channels():
 @pytest.mark.parametrize("name", ["highway-fast"])
 def test_highway_basic_addon_and_metrics(name):
     task = TASKS[name]
-    env = make_env(task, load_addon("rewards/highway_right_lane.yaml", task), channel="total", monitor=False)
+    env = make_env(
+        task, load_addon("rewards/highway_right_lane.yaml", task), channel="total", monitor=False
+    )
     env.reset(seed=1)
     base = env.unwrapped
     assert base.config["lanes_count"] == 3 and base.config["policy_frequency"] == 1
@@ -116,7 +136,9 @@ def test_highway_basic_addon_and_metrics(name):
 def test_highway_paper_config():
     env = TASKS["highway"].make()
     cfg = env.unwrapped.config
-    assert cfg["vehicles_count"] == 30 and cfg["simulation_frequency"] == 5 and cfg["duration"] == 40
+    assert (
+        cfg["vehicles_count"] == 30 and cfg["simulation_frequency"] == 5 and cfg["duration"] == 40
+    )
     assert cfg["action"]["target_speeds"] == [20, 25, 30] and cfg["ego_spacing"] == 1.5
 
 
@@ -166,7 +188,9 @@ def test_parking_episode_is_100_decisions():
     assert n == 100 and info["rq_episode"]["length"] == 100
 
 
-@pytest.mark.parametrize(("name", "feature"), [("hopper", "z"), ("ant", "v_y"), ("humanoid", "v_y")])
+@pytest.mark.parametrize(
+    ("name", "feature"), [("hopper", "z"), ("ant", "v_y"), ("humanoid", "v_y")]
+)
 def test_mujoco_addons(name, feature):
     task = TASKS[name]
     env = make_env(task, load_addon(task.default_addon_path, task), channel="total", monitor=False)

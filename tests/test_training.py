@@ -29,10 +29,21 @@ TINY_HP = {
     "dqn": [SMALL, "learning_starts=100", "train_freq=50", "gradient_steps=10"],
     "ppo": [SMALL, "n_epochs=2"],
     "a2c": [SMALL],
-    "sac": ["policy_kwargs=dict(log_std_init=-3.67, net_arch=[32, 32])", "batch_size=64", "gradient_steps=8"],
+    "sac": [
+        "policy_kwargs=dict(log_std_init=-3.67, net_arch=[32, 32])",
+        "batch_size=64",
+        "gradient_steps=8",
+    ],
     "td3": [SMALL, "learning_starts=50", "batch_size=64", "train_freq=8", "gradient_steps=8"],
 }
-CLASSES = {"soft-dqn": "SoftDQN", "dqn": "DQN", "ppo": "PPO", "a2c": "A2C", "sac": "SAC", "td3": "TD3"}
+CLASSES = {
+    "soft-dqn": "SoftDQN",
+    "dqn": "DQN",
+    "ppo": "PPO",
+    "a2c": "A2C",
+    "sac": "SAC",
+    "td3": "TD3",
+}
 
 
 def _capture_saved_model(monkeypatch):
@@ -49,13 +60,30 @@ def _capture_saved_model(monkeypatch):
     return saved
 
 
-@pytest.mark.parametrize("algo,task", [("soft-dqn", "cartpole"), ("dqn", "cartpole"), ("ppo", "cartpole"),
-                                       ("a2c", "cartpole"), ("sac", "mountaincar"), ("td3", "mountaincar")])
+@pytest.mark.parametrize(
+    "algo,task",
+    [
+        ("soft-dqn", "cartpole"),
+        ("dqn", "cartpole"),
+        ("ppo", "cartpole"),
+        ("a2c", "cartpole"),
+        ("sac", "mountaincar"),
+        ("td3", "mountaincar"),
+    ],
+)
 def test_each_rl_algorithm_trains_and_saves_a_loadable_zip(tmp_path, monkeypatch, algo, task):
     saved = _capture_saved_model(monkeypatch)
     out = tmp_path / "run"
-    result = train_prior(task, algo, timesteps=300, eval_episodes=0, progress=False, out=out, hp=TINY_HP[algo],
-                         command=["rq", "train-prior", "--algo", algo])
+    result = train_prior(
+        task,
+        algo,
+        timesteps=300,
+        eval_episodes=0,
+        progress=False,
+        out=out,
+        hp=TINY_HP[algo],
+        command=["rq", "train-prior", "--algo", algo],
+    )
     assert result.model_path == out / "model.zip" and result.model_path.exists()
     assert 300 <= result.metrics["timesteps"] <= 600  # rounded up to whole rollouts / train_freq
     loaded = load_model(result.model_path, get_task(task))
@@ -69,15 +97,25 @@ def test_each_rl_algorithm_trains_and_saves_a_loadable_zip(tmp_path, monkeypatch
         assert loaded.alpha == pytest.approx(1.0)  # cartpole's alpha (Table 4) is stored in the zip
     cfg = yaml.safe_load((out / "config.yaml").read_text())
     assert cfg["algo"] == algo and cfg["task"] == task and cfg["kind"] == "prior"
-    assert cfg["hyperparams"]["policy_kwargs"] in ("dict(net_arch=[32, 32])",
-                                                   "dict(log_std_init=-3.67, net_arch=[32, 32])")
+    assert cfg["hyperparams"]["policy_kwargs"] in (
+        "dict(net_arch=[32, 32])",
+        "dict(log_std_init=-3.67, net_arch=[32, 32])",
+    )
 
 
 def test_run_directory_contents(tmp_path):
     out = tmp_path / "run"
     command = ["rq", "train-prior", "--task", "cartpole", "--timesteps", "300"]
-    result = train_prior("cartpole", "soft-dqn", timesteps=300, eval_episodes=0, progress=False, out=out,
-                         hp=TINY_HP["soft-dqn"], command=command)
+    result = train_prior(
+        "cartpole",
+        "soft-dqn",
+        timesteps=300,
+        eval_episodes=0,
+        progress=False,
+        out=out,
+        hp=TINY_HP["soft-dqn"],
+        command=command,
+    )
     cfg = yaml.safe_load((out / "config.yaml").read_text())
     hp = cfg["hyperparams"]
     # resolved values of soft-dqn.yml[cartpole] (Table 2 / 4) next to the overrides
@@ -87,16 +125,31 @@ def test_run_directory_contents(tmp_path):
     assert cfg["timesteps"] == 300 and cfg["seed"] == 0 and cfg["channel"] == "basic"
     assert (out / "command.txt").read_text().strip() == " ".join(command)
     versions = (out / "versions.txt").read_text()
-    assert versions.startswith("python ") and "stable_baselines3 2." in versions and "torch " in versions
+    assert (
+        versions.startswith("python ")
+        and "stable_baselines3 2." in versions
+        and "torch " in versions
+    )
     import csv
 
     with open(out / "learning_curve.csv") as f:
         rows = list(csv.DictReader(f))
-    assert rows and {"timesteps", "basic_return", "addon_return", "length", "success", "abs_x"} <= set(rows[0])
+    assert rows and {
+        "timesteps",
+        "basic_return",
+        "addon_return",
+        "length",
+        "success",
+        "abs_x",
+    } <= set(rows[0])
     assert [int(r["timesteps"]) for r in rows] == sorted(int(r["timesteps"]) for r in rows)
     assert sum(int(r["length"]) for r in rows) <= 300
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["timesteps"] == 300 and metrics["train_episodes"] == len(rows) and metrics["eval"] is None
+    assert (
+        metrics["timesteps"] == 300
+        and metrics["train_episodes"] == len(rows)
+        and metrics["eval"] is None
+    )
     assert metrics == result.metrics
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -115,8 +168,16 @@ def test_run_directory_contents(tmp_path):
 def test_hp_overrides_and_config_file(tmp_path):
     flat = tmp_path / "flat.yaml"
     flat.write_text("learning_rate: 0.01\nbatch_size: 32\ngamma: 0.95\n")
-    result = train_prior("cartpole", "soft-dqn", timesteps=50, eval_episodes=0, progress=False, out=tmp_path / "a",
-                         config_file=flat, hp=["batch_size=16", SMALL, "learning_starts=1000"])
+    result = train_prior(
+        "cartpole",
+        "soft-dqn",
+        timesteps=50,
+        eval_episodes=0,
+        progress=False,
+        out=tmp_path / "a",
+        config_file=flat,
+        hp=["batch_size=16", SMALL, "learning_starts=1000"],
+    )
     hp = yaml.safe_load((result.run_dir / "config.yaml").read_text())["hyperparams"]
     assert hp["learning_rate"] == 0.01 and hp["gamma"] == 0.95
     assert hp["batch_size"] == 16  # --hp wins over --config
@@ -126,37 +187,96 @@ def test_hp_overrides_and_config_file(tmp_path):
     assert model.policy.net_arch == [32, 32]
     # a config keyed by task: only the task's entry applies
     keyed = tmp_path / "keyed.yaml"
-    keyed.write_text("cartpole:\n  gamma: 0.9\n  target_update_interval: 7\nmountaincar:\n  gamma: 0.5\n")
-    result = train_prior("cartpole", "soft-dqn", timesteps=50, eval_episodes=0, progress=False, out=tmp_path / "b",
-                         config_file=keyed, hp=[SMALL, "learning_starts=1000"])
+    keyed.write_text(
+        "cartpole:\n  gamma: 0.9\n  target_update_interval: 7\nmountaincar:\n  gamma: 0.5\n"
+    )
+    result = train_prior(
+        "cartpole",
+        "soft-dqn",
+        timesteps=50,
+        eval_episodes=0,
+        progress=False,
+        out=tmp_path / "b",
+        config_file=keyed,
+        hp=[SMALL, "learning_starts=1000"],
+    )
     model = load_model(result.model_path)
     assert model.gamma == pytest.approx(0.9) and model.target_update_interval == 7
     # a dict of overrides and a schedule string
-    result = train_prior("cartpole", "ppo", timesteps=64, eval_episodes=0, progress=False, out=tmp_path / "c",
-                         hp={"n_envs": 2, "n_steps": 32, "learning_rate": "lin_0.002", "policy_kwargs": "dict(net_arch=[8])"})
+    result = train_prior(
+        "cartpole",
+        "ppo",
+        timesteps=64,
+        eval_episodes=0,
+        progress=False,
+        out=tmp_path / "c",
+        hp={
+            "n_envs": 2,
+            "n_steps": 32,
+            "learning_rate": "lin_0.002",
+            "policy_kwargs": "dict(net_arch=[8])",
+        },
+    )
     model = load_model(result.model_path)
     assert model.n_envs == 2 and model.n_steps == 32
-    assert model.learning_rate(1.0) == pytest.approx(0.002) and model.learning_rate(0.5) == pytest.approx(0.001)
+    assert model.learning_rate(1.0) == pytest.approx(0.002) and model.learning_rate(
+        0.5
+    ) == pytest.approx(0.001)
 
 
 def test_bad_hyperparameters_are_errors(tmp_path):
     with pytest.raises(RQError, match="bad hyperparameter"):
-        train_prior("cartpole", "soft-dqn", timesteps=10, eval_episodes=0, progress=False, out=tmp_path / "a",
-                    hp=["no_such_option=3"])
+        train_prior(
+            "cartpole",
+            "soft-dqn",
+            timesteps=10,
+            eval_episodes=0,
+            progress=False,
+            out=tmp_path / "a",
+            hp=["no_such_option=3"],
+        )
     with pytest.raises(RQError, match="key=value"):
-        train_prior("cartpole", "soft-dqn", timesteps=10, eval_episodes=0, progress=False, out=tmp_path / "b",
-                    hp=["learning_rate"])
+        train_prior(
+            "cartpole",
+            "soft-dqn",
+            timesteps=10,
+            eval_episodes=0,
+            progress=False,
+            out=tmp_path / "b",
+            hp=["learning_rate"],
+        )
     with pytest.raises(RQError, match="config file not found"):
-        train_prior("cartpole", "soft-dqn", timesteps=10, eval_episodes=0, progress=False, out=tmp_path / "c",
-                    config_file=tmp_path / "missing.yaml")
+        train_prior(
+            "cartpole",
+            "soft-dqn",
+            timesteps=10,
+            eval_episodes=0,
+            progress=False,
+            out=tmp_path / "c",
+            config_file=tmp_path / "missing.yaml",
+        )
     bad = tmp_path / "bad.yaml"
     bad.write_text("learning_rate: [1, 2\n")
     with pytest.raises(RQError, match="malformed YAML"):
-        train_prior("cartpole", "soft-dqn", timesteps=10, eval_episodes=0, progress=False, out=tmp_path / "d",
-                    config_file=bad)
+        train_prior(
+            "cartpole",
+            "soft-dqn",
+            timesteps=10,
+            eval_episodes=0,
+            progress=False,
+            out=tmp_path / "d",
+            config_file=bad,
+        )
     with pytest.raises(RQError, match="policy_kwargs"):
-        train_prior("cartpole", "soft-dqn", timesteps=10, eval_episodes=0, progress=False, out=tmp_path / "e",
-                    hp=["policy_kwargs=dict(net_arch=__import__('os'))"])
+        train_prior(
+            "cartpole",
+            "soft-dqn",
+            timesteps=10,
+            eval_episodes=0,
+            progress=False,
+            out=tmp_path / "e",
+            hp=["policy_kwargs=dict(net_arch=__import__('os'))"],
+        )
 
 
 def _rows(text):
@@ -176,15 +296,31 @@ def resumed_run(tmp_path_factory):
     """A 300-step soft-DQN run checkpointed every 100 steps, then resumed for 200 more."""
     out = tmp_path_factory.mktemp("resume") / "run"
     hp = [SMALL, "learning_starts=50", "train_freq=25", "gradient_steps=2"]
-    first = train_prior("cartpole", "soft-dqn", timesteps=300, eval_episodes=0, progress=False, out=out, hp=hp,
-                        checkpoint_every=100)
+    first = train_prior(
+        "cartpole",
+        "soft-dqn",
+        timesteps=300,
+        eval_episodes=0,
+        progress=False,
+        out=out,
+        hp=hp,
+        checkpoint_every=100,
+    )
     ckpt = out / "checkpoints"
-    before = {"metrics": first.metrics, "state": json.loads((ckpt / "state.json").read_text()),
-              "buffer": _buffer(ckpt / "replay_buffer.pkl"), "curve": (out / "learning_curve.csv").read_text()}
+    before = {
+        "metrics": first.metrics,
+        "state": json.loads((ckpt / "state.json").read_text()),
+        "buffer": _buffer(ckpt / "replay_buffer.pkl"),
+        "curve": (out / "learning_curve.csv").read_text(),
+    }
     second = resume(out, progress=False, extra_timesteps=200)
-    after = {"metrics": second.metrics, "state": json.loads((ckpt / "state.json").read_text()),
-             "buffer": _buffer(ckpt / "replay_buffer.pkl"), "curve": (out / "learning_curve.csv").read_text(),
-             "model": load_model(second.model_path)}
+    after = {
+        "metrics": second.metrics,
+        "state": json.loads((ckpt / "state.json").read_text()),
+        "buffer": _buffer(ckpt / "replay_buffer.pkl"),
+        "curve": (out / "learning_curve.csv").read_text(),
+        "model": load_model(second.model_path),
+    }
     return before, after
 
 
@@ -197,7 +333,9 @@ def test_resume_continues_step_count_and_replay_buffer(resumed_run):
     n_old = before["buffer"].size()
     assert n_old >= 299
     assert after["buffer"].size() >= n_old + 199
-    np.testing.assert_array_equal(after["buffer"].observations[:n_old], before["buffer"].observations[:n_old])
+    np.testing.assert_array_equal(
+        after["buffer"].observations[:n_old], before["buffer"].observations[:n_old]
+    )
     np.testing.assert_array_equal(after["buffer"].actions[:n_old], before["buffer"].actions[:n_old])
     # the learning curve continues too (same rows, as numbers, then new episodes)
     old_rows, new_rows = _rows(before["curve"]), _rows(after["curve"])
@@ -213,24 +351,34 @@ def test_checkpoint_replay_buffer_matches_its_step_count(resumed_run):
 
 def test_resume_needs_a_checkpoint(tmp_path):
     out = tmp_path / "run"
-    train_prior("cartpole", "ppo", timesteps=64, eval_episodes=0, progress=False, out=out,
-                hp={"n_envs": 2, "n_steps": 32, "policy_kwargs": "dict(net_arch=[8])"})
+    train_prior(
+        "cartpole",
+        "ppo",
+        timesteps=64,
+        eval_episodes=0,
+        progress=False,
+        out=out,
+        hp={"n_envs": 2, "n_steps": 32, "policy_kwargs": "dict(net_arch=[8])"},
+    )
     with pytest.raises(RQError, match="no checkpoint"):
         resume(out, progress=False)
     with pytest.raises(RQError, match="not a run directory"):
         resume(tmp_path / "nowhere", progress=False)
 
 
-@pytest.mark.parametrize("args,message", [
-    (dict(task="cartpole", algo="nope"), "unknown algorithm 'nope'"),
-    (dict(task="cartpole", algo="residual-dqn"), "not a prior algorithm"),
-    (dict(task="mountaincar", algo="dqn"), "needs discrete actions"),
-    (dict(task="mountaincar", algo="soft-dqn"), "needs discrete actions"),
-    (dict(task="cartpole", algo="sac"), "needs continuous actions"),
-    (dict(task="cartpole", algo="soft-dqn", timesteps=0), "positive number"),
-    (dict(task="cartpole", algo="soft-dqn", timesteps=-5), "positive number"),
-    (dict(task="no-such-task", algo="soft-dqn"), "unknown task"),
-])
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (dict(task="cartpole", algo="nope"), "unknown algorithm 'nope'"),
+        (dict(task="cartpole", algo="residual-dqn"), "not a prior algorithm"),
+        (dict(task="mountaincar", algo="dqn"), "needs discrete actions"),
+        (dict(task="mountaincar", algo="soft-dqn"), "needs discrete actions"),
+        (dict(task="cartpole", algo="sac"), "needs continuous actions"),
+        (dict(task="cartpole", algo="soft-dqn", timesteps=0), "positive number"),
+        (dict(task="cartpole", algo="soft-dqn", timesteps=-5), "positive number"),
+        (dict(task="no-such-task", algo="soft-dqn"), "unknown task"),
+    ],
+)
 def test_bad_input_is_an_rqerror(tmp_path, args, message):
     with pytest.raises(RQError, match=message):
         train_prior(**args, eval_episodes=0, progress=False, out=tmp_path / "run")
@@ -250,8 +398,10 @@ def test_existing_model_zip_in_out_is_an_error(tmp_path):
 @pytest.fixture(scope="module")
 def experts(tmp_path_factory):
     folder = tmp_path_factory.mktemp("experts")
-    return {"cartpole": save(soft_dqn_model(alpha=1.0, sharpen=4.0), folder / "cart_expert.zip"),
-            "mountaincar": save(sac_model(), folder / "mc_expert.zip")}
+    return {
+        "cartpole": save(soft_dqn_model(alpha=1.0, sharpen=4.0), folder / "cart_expert.zip"),
+        "mountaincar": save(sac_model(), folder / "mc_expert.zip"),
+    }
 
 
 def _check_prior(path, task_name):
@@ -269,20 +419,39 @@ def _check_prior(path, task_name):
 
 
 def test_gail_prior_on_cartpole(tmp_path, experts):
-    result = train_gail("cartpole", expert=experts["cartpole"], timesteps=2048, hp={"demo_episodes": 2},
-                        out=tmp_path / "gail", progress=False, eval_episodes=0)
-    assert result.metrics["method"] == "gail" and result.metrics["algo"] == "soft-dqn"  # the expert's family
+    result = train_gail(
+        "cartpole",
+        expert=experts["cartpole"],
+        timesteps=2048,
+        hp={"demo_episodes": 2},
+        out=tmp_path / "gail",
+        progress=False,
+        eval_episodes=0,
+    )
+    assert (
+        result.metrics["method"] == "gail" and result.metrics["algo"] == "soft-dqn"
+    )  # the expert's family
     assert result.metrics["timesteps"] == 2048 and result.metrics["demo_stats"]["episodes"] == 2
     prior = _check_prior(result.model_path, "cartpole")
     assert prior.algo == "soft-dqn"
     cfg = yaml.safe_load((result.run_dir / "config.yaml").read_text())
-    assert cfg["method"] == "gail" and cfg["gail"]["demo_episodes"] == 2 and cfg["expert"] == str(experts["cartpole"])
+    assert (
+        cfg["method"] == "gail"
+        and cfg["gail"]["demo_episodes"] == 2
+        and cfg["expert"] == str(experts["cartpole"])
+    )
 
 
 def test_gail_prior_on_mountaincar(tmp_path, experts):
-    result = train_gail("mountaincar", expert=experts["mountaincar"], timesteps=1024,
-                        hp={"demo_episodes": 2, "gen_train_timesteps": 1024}, out=tmp_path / "gail", progress=False,
-                        eval_episodes=0)
+    result = train_gail(
+        "mountaincar",
+        expert=experts["mountaincar"],
+        timesteps=1024,
+        hp={"demo_episodes": 2, "gen_train_timesteps": 1024},
+        out=tmp_path / "gail",
+        progress=False,
+        eval_episodes=0,
+    )
     assert result.metrics["algo"] == "sac" and result.metrics["timesteps"] == 1024
     assert result.metrics["demo_stats"]["transitions"] == 2 * 999
     prior = _check_prior(result.model_path, "mountaincar")
@@ -292,8 +461,14 @@ def test_gail_prior_on_mountaincar(tmp_path, experts):
 
 @pytest.mark.parametrize("task_name", ["cartpole", "mountaincar"])
 def test_bc_prior(tmp_path, experts, task_name):
-    result = train_bc(task_name, expert=experts[task_name], hp={"demo_episodes": 2, "n_epochs": 2},
-                      out=tmp_path / "bc", progress=False, eval_episodes=0)
+    result = train_bc(
+        task_name,
+        expert=experts[task_name],
+        hp={"demo_episodes": 2, "n_epochs": 2},
+        out=tmp_path / "bc",
+        progress=False,
+        eval_episodes=0,
+    )
     assert result.metrics["method"] == "bc" and result.metrics["demo_stats"]["episodes"] == 2
     prior = _check_prior(result.model_path, task_name)
     assert prior.algo == "ppo"
@@ -302,8 +477,14 @@ def test_bc_prior(tmp_path, experts, task_name):
 def test_bc_imitates_a_deterministic_expert(tmp_path, experts):
     """A few epochs of BC on the expert's own states: the prior's mode agrees with the expert's action."""
     demos = collect_demos(experts["cartpole"], "cartpole", episodes=3, seed=0)
-    result = train_bc("cartpole", expert=experts["cartpole"], hp={"demo_episodes": 3, "n_epochs": 60},
-                      out=tmp_path / "bc", progress=False, eval_episodes=0)
+    result = train_bc(
+        "cartpole",
+        expert=experts["cartpole"],
+        hp={"demo_episodes": 3, "n_epochs": 60},
+        out=tmp_path / "bc",
+        progress=False,
+        eval_episodes=0,
+    )
     prior = load_prior(result.model_path, get_task("cartpole"))
     obs = np.concatenate([d.obs[:-1] for d in demos]).astype(np.float32)
     acts = np.concatenate([d.acts for d in demos])
@@ -313,9 +494,26 @@ def test_bc_imitates_a_deterministic_expert(tmp_path, experts):
 
 def test_rq_demos_output_is_readable_and_feeds_bc(tmp_path, experts):
     out = tmp_path / "demos"
-    proc = subprocess.run([sys.executable, "-m", "rqcli.cli", "demos", str(experts["cartpole"]), "--task", "cartpole",
-                           "--episodes", "3", "--out", str(out), "--json"], capture_output=True, text=True, cwd=REPO,
-                          timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rqcli.cli",
+            "demos",
+            str(experts["cartpole"]),
+            "--task",
+            "cartpole",
+            "--episodes",
+            "3",
+            "--out",
+            str(out),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     stats = json.loads(proc.stdout)
     assert stats["episodes"] == 3 and stats["out"] == str(out)
@@ -324,8 +522,17 @@ def test_rq_demos_output_is_readable_and_feeds_bc(tmp_path, experts):
     assert all(t.obs.shape[1:] == (4,) and len(t.obs) == len(t.acts) + 1 for t in trajs)
     # the same rollouts the library makes (deterministic expert, same seed)
     direct = collect_demos(experts["cartpole"], "cartpole", episodes=3, seed=0)
-    np.testing.assert_array_equal(np.concatenate([t.acts for t in trajs]), np.concatenate([t.acts for t in direct]))
-    result = train_bc("cartpole", demos=out, hp={"n_epochs": 1}, out=tmp_path / "bc", progress=False, eval_episodes=0)
+    np.testing.assert_array_equal(
+        np.concatenate([t.acts for t in trajs]), np.concatenate([t.acts for t in direct])
+    )
+    result = train_bc(
+        "cartpole",
+        demos=out,
+        hp={"n_epochs": 1},
+        out=tmp_path / "bc",
+        progress=False,
+        eval_episodes=0,
+    )
     cfg = yaml.safe_load((result.run_dir / "config.yaml").read_text())
     assert cfg["demos"] == str(out) and cfg["demo_stats"]["episodes"] == 3
     _check_prior(result.model_path, "cartpole")
@@ -336,33 +543,68 @@ def test_rq_demos_output_is_readable_and_feeds_bc(tmp_path, experts):
 
 def test_imitation_bad_input(tmp_path, experts):
     with pytest.raises(RQError, match="observation space"):
-        train_bc("mountaincar", expert=experts["cartpole"], hp={"demo_episodes": 1}, out=tmp_path / "a",
-                 progress=False, eval_episodes=0)
+        train_bc(
+            "mountaincar",
+            expert=experts["cartpole"],
+            hp={"demo_episodes": 1},
+            out=tmp_path / "a",
+            progress=False,
+            eval_episodes=0,
+        )
     with pytest.raises(RQError, match="observation space"):
-        train_gail("mountaincar", expert=experts["cartpole"], timesteps=1024, hp={"demo_episodes": 1},
-                   out=tmp_path / "b", progress=False, eval_episodes=0)
+        train_gail(
+            "mountaincar",
+            expert=experts["cartpole"],
+            timesteps=1024,
+            hp={"demo_episodes": 1},
+            out=tmp_path / "b",
+            progress=False,
+            eval_episodes=0,
+        )
     with pytest.raises(RQError, match="at least 1"):
         collect_demos(experts["cartpole"], "cartpole", episodes=0)
     with pytest.raises(RQError, match="demonstrations not found"):
-        train_bc("cartpole", demos=tmp_path / "missing", out=tmp_path / "c", progress=False, eval_episodes=0)
+        train_bc(
+            "cartpole",
+            demos=tmp_path / "missing",
+            out=tmp_path / "c",
+            progress=False,
+            eval_episodes=0,
+        )
     with pytest.raises(RQError, match="--expert"):
         train_bc("cartpole", out=tmp_path / "d", progress=False, eval_episodes=0)
     with pytest.raises(RQError, match="--gen-algo"):
-        train_gail("cartpole", demos=tmp_path / "missing", timesteps=1024, out=tmp_path / "e", progress=False)
+        train_gail(
+            "cartpole",
+            demos=tmp_path / "missing",
+            timesteps=1024,
+            out=tmp_path / "e",
+            progress=False,
+        )
     with pytest.raises(RQError, match="positive number"):
-        train_gail("cartpole", expert=experts["cartpole"], timesteps=0, out=tmp_path / "f", progress=False)
+        train_gail(
+            "cartpole", expert=experts["cartpole"], timesteps=0, out=tmp_path / "f", progress=False
+        )
 
 
 # ---- the CLI: exit code 2 and one line, no traceback ------------------------------------------------
-@pytest.mark.parametrize("argv,message", [
-    (["train-prior", "--algo", "nope"], "unknown algorithm 'nope'"),
-    (["train-prior", "--task", "mountaincar", "--algo", "dqn"], "needs discrete actions"),
-    (["train-prior", "--timesteps", "0"], "--timesteps must be a positive number"),
-    (["demos", "missing_expert.zip", "--task", "cartpole"], "model file not found"),
-])
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["train-prior", "--algo", "nope"], "unknown algorithm 'nope'"),
+        (["train-prior", "--task", "mountaincar", "--algo", "dqn"], "needs discrete actions"),
+        (["train-prior", "--timesteps", "0"], "--timesteps must be a positive number"),
+        (["demos", "missing_expert.zip", "--task", "cartpole"], "model file not found"),
+    ],
+)
 def test_cli_bad_input_exits_2_with_one_line(tmp_path, argv, message):
-    proc = subprocess.run([sys.executable, "-m", "rqcli.cli", *argv, "--out", str(tmp_path / "out")],
-                          capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "rqcli.cli", *argv, "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
     assert proc.returncode == 2, (proc.stdout, proc.stderr)
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1, proc.stderr

@@ -48,9 +48,13 @@ class PriorCarrier:
             "temperature": getattr(self.prior, "temperature", None),
             "std": self.prior.std,
             "sha256": self.prior_hash,
-            "obs_norm": None if rms is None else {"mean": np.asarray(rms.mean).tolist(),
-                                                  "var": np.asarray(rms.var).tolist(),
-                                                  "clip_obs": self.prior.clip_obs},
+            "obs_norm": None
+            if rms is None
+            else {
+                "mean": np.asarray(rms.mean).tolist(),
+                "var": np.asarray(rms.var).tolist(),
+                "clip_obs": self.prior.clip_obs,
+            },
         }
         with zipfile.ZipFile(path, "a") as zf:
             zf.writestr("rq_prior.zip", self._prior_blob)
@@ -73,8 +77,13 @@ def attach_embedded_prior(model, path) -> None:
         blob = zf.read("rq_prior.zip")
         meta = json.loads(zf.read("rq_prior.json"))
     model.prior = prior_from_bytes(
-        blob, meta["algo"], temperature=meta.get("temperature"), std=meta.get("std"),
-        obs_space=model.observation_space, act_space=model.action_space, device=str(model.device),
+        blob,
+        meta["algo"],
+        temperature=meta.get("temperature"),
+        std=meta.get("std"),
+        obs_space=model.observation_space,
+        act_space=model.action_space,
+        device=str(model.device),
         obs_norm=meta.get("obs_norm"),
     )
     model._prior_blob = blob

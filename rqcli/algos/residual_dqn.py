@@ -49,7 +49,9 @@ class PriorLogProbReplayBuffer(ReplayBuffer):
         flat = obs.reshape(len(rows) * self.n_envs, *self.obs_shape)
         values = log_pi_all(flat).cpu().numpy().astype(np.float32)
         if self.next_log_pi is None:
-            self.next_log_pi = np.zeros((self.buffer_size, self.n_envs, values.shape[-1]), dtype=np.float32)
+            self.next_log_pi = np.zeros(
+                (self.buffer_size, self.n_envs, values.shape[-1]), dtype=np.float32
+            )
         self.next_log_pi[rows] = values.reshape(len(rows), self.n_envs, -1)
 
     def _get_samples(self, batch_inds, env=None):
@@ -67,7 +69,9 @@ class PriorLogProbReplayBuffer(ReplayBuffer):
 class ResidualSoftDQN(PriorCarrier, SoftDQN):
     rq_algo = "residual-dqn"
 
-    def __init__(self, policy, env, prior=None, omega_prime: float = 1.0, alpha_hat: float = 1.0, **kwargs):
+    def __init__(
+        self, policy, env, prior=None, omega_prime: float = 1.0, alpha_hat: float = 1.0, **kwargs
+    ):
         self.prior = prior
         self.omega_prime = float(omega_prime)
         self.alpha_hat = float(alpha_hat)

@@ -59,7 +59,9 @@ class HookedSAC(SAC):
             ent_coef_loss = None
             if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
                 ent_coef = th.exp(self.log_ent_coef.detach())
-                ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+                ent_coef_loss = -(
+                    self.log_ent_coef * (log_prob + self.target_entropy).detach()
+                ).mean()
                 ent_coef_losses.append(ent_coef_loss.item())
             else:
                 ent_coef = self.ent_coef_tensor
@@ -78,7 +80,9 @@ class HookedSAC(SAC):
             critic_loss.backward()
             self.critic.optimizer.step()
 
-            actor_loss = self.actor_objective(replay_data.observations, actions_pi, log_prob, ent_coef)
+            actor_loss = self.actor_objective(
+                replay_data.observations, actions_pi, log_prob, ent_coef
+            )
             actor_losses.append(actor_loss.item())
             self.actor.optimizer.zero_grad()
             actor_loss.backward()
@@ -99,8 +103,17 @@ class HookedSAC(SAC):
 class ResidualSAC(PriorCarrier, HookedSAC):
     rq_algo = "residual-sac"
 
-    def __init__(self, policy, env, prior=None, omega_prime: float = 1.0, alpha_hat: float | str = "auto",
-                 warmstart_steps: int = 0, warmstart_scale: float = 1.0, **kwargs):
+    def __init__(
+        self,
+        policy,
+        env,
+        prior=None,
+        omega_prime: float = 1.0,
+        alpha_hat: float | str = "auto",
+        warmstart_steps: int = 0,
+        warmstart_scale: float = 1.0,
+        **kwargs,
+    ):
         self.prior = prior
         self.rq_algo = type(self).rq_algo  # saved in the zip: load_model recognises it
         self.omega_prime = float(omega_prime)
@@ -123,7 +136,9 @@ class ResidualSAC(PriorCarrier, HookedSAC):
         if self.prior is None:
             raise RQError("this residual model has no prior attached")
         obs = th.cat([replay_data.observations, replay_data.next_observations])
-        self._prior_now, self._prior_next = self.prior.gaussian_params(obs).split(len(replay_data.observations))
+        self._prior_now, self._prior_next = self.prior.gaussian_params(obs).split(
+            len(replay_data.observations)
+        )
 
     def td_target(self, replay_data, discounts, ent_coef) -> th.Tensor:
         s_next = replay_data.next_observations
@@ -132,12 +147,18 @@ class ResidualSAC(PriorCarrier, HookedSAC):
         next_q, _ = th.min(next_q, dim=1, keepdim=True)
         log_pi = self.prior.gaussian_log_prob(self._prior_next, next_actions).reshape(-1, 1)
         # min Q_R_target + omega' log pi(a'|s') - alpha_hat log pi_hat(a'|s')
-        next_v = next_q + self.effective_omega_prime * log_pi - ent_coef * next_log_prob_hat.reshape(-1, 1)
+        next_v = (
+            next_q
+            + self.effective_omega_prime * log_pi
+            - ent_coef * next_log_prob_hat.reshape(-1, 1)
+        )
         return replay_data.rewards + (1 - replay_data.dones) * discounts * next_v
 
     def actor_objective(self, observations, actions_pi, log_prob, ent_coef) -> th.Tensor:
         q_pi = th.cat(self.critic(observations, actions_pi), dim=1)
         min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
-        log_pi = self.prior.gaussian_log_prob(self._prior_now, actions_pi).reshape(-1, 1)  # grad w.r.t. a
+        log_pi = self.prior.gaussian_log_prob(self._prior_now, actions_pi).reshape(
+            -1, 1
+        )  # grad w.r.t. a
         # alpha_hat log pi_hat - min Q_R - omega' log pi
         return (ent_coef * log_prob - min_q_pi - self.effective_omega_prime * log_pi).mean()

@@ -49,7 +49,9 @@ class SoftDQN(DQN):
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
             with th.no_grad():
                 target = self.td_target(replay_data, discounts)
-            current = th.gather(self.q_net(replay_data.observations), dim=1, index=replay_data.actions.long())
+            current = th.gather(
+                self.q_net(replay_data.observations), dim=1, index=replay_data.actions.long()
+            )
             loss = F.smooth_l1_loss(current, target)
             losses.append(loss.item())
             self.policy.optimizer.zero_grad()

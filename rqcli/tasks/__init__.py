@@ -43,7 +43,9 @@ def generic_task(env_id: str) -> Task:
 
         def make(render_mode=None):
             env = cls(render_mode=render_mode) if render_mode else cls()
-            return gym.wrappers.TimeLimit(env, 1000) if not hasattr(env, "_max_episode_steps") else env
+            return (
+                gym.wrappers.TimeLimit(env, 1000) if not hasattr(env, "_max_episode_steps") else env
+            )
 
         max_steps = 1000
     else:
@@ -78,7 +80,10 @@ def generic_task(env_id: str) -> Task:
 
 def _import_env_families(env_id: str) -> None:
     lowered = env_id.lower()
-    if any(k in lowered for k in ("highway", "parking", "merge", "roundabout", "intersection", "racetrack")):
+    if any(
+        k in lowered
+        for k in ("highway", "parking", "merge", "roundabout", "intersection", "racetrack")
+    ):
         try:
             import highway_env  # noqa: F401
         except ImportError:  # pragma: no cover

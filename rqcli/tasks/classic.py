@@ -29,7 +29,10 @@ CARTPOLE = Task(
     basic=lambda f, env_reward: 1.0 - 10.0 * abs(f["theta"]) / THETA_LIMIT,
     basic_text="1 - 10|theta|/0.2095",
     max_episode_steps=500,
-    metrics=(Metric("abs_x", "abs_x", "mean", "mean |x| of the cart"), Metric("mean_x", "x", "mean", "mean x of the cart")),
+    metrics=(
+        Metric("abs_x", "abs_x", "mean", "mean |x| of the cart"),
+        Metric("mean_x", "x", "mean", "mean x of the cart"),
+    ),
     success=lambda term, trunc, length, f, info: length >= 500 and not term,
     success_text="500 steps without falling",
     default_addon="cartpole_center.yaml",

@@ -84,8 +84,14 @@ def rectangle_corners(center, heading: float, length: float, width: float) -> np
     c, s = np.cos(heading), np.sin(heading)
     along, across = np.array([c, s]) * length / 2, np.array([-s, c]) * width / 2
     center = np.asarray(center, dtype=float)
-    return np.array([center + along + across, center + along - across,
-                     center - along - across, center - along + across])
+    return np.array(
+        [
+            center + along + across,
+            center + along - across,
+            center - along - across,
+            center - along + across,
+        ]
+    )
 
 
 def rectangles_intersect(a: np.ndarray, b: np.ndarray) -> bool:
@@ -103,8 +109,15 @@ def rectangles_intersect(a: np.ndarray, b: np.ndarray) -> bool:
 def bay_lines(goal_position, goal_heading: float) -> list[np.ndarray]:
     """The two side lines of the goal bay: 8 m x 0.1 m strips, 2 m each side of its centre."""
     lateral = np.array([-np.sin(goal_heading), np.cos(goal_heading)])
-    return [rectangle_corners(np.asarray(goal_position) + side * LINE_OFFSET * lateral,
-                              goal_heading, LINE_LENGTH, LINE_WIDTH) for side in (-1.0, 1.0)]
+    return [
+        rectangle_corners(
+            np.asarray(goal_position) + side * LINE_OFFSET * lateral,
+            goal_heading,
+            LINE_LENGTH,
+            LINE_WIDTH,
+        )
+        for side in (-1.0, 1.0)
+    ]
 
 
 def touches_bay_lines(car_position, car_heading, goal_position, goal_heading) -> bool:
