@@ -22,17 +22,20 @@ from rqcli.errors import RQError
 from rqcli.io_utils import atomic_write_text
 from rqcli.tasks import get_task
 
-# env steps for the prior and for each customization, per task: sized so that the CartPole demo
-# finishes in < 10 minutes on a 2-core CPU machine (the paper uses 1e5 for both on CartPole)
+# (prior steps, steps of each customization) per task, sized so that the CartPole demo finishes
+# in < 10 minutes on a 2-core CPU machine. The paper uses 1e5 for both on CartPole; measured here:
+# a 5e4-step customization already reaches 0.34x the prior's mean |x| (benchmarks/results/
+# compare-cartpole.md), while a soft-DQN trained 5e4 steps from scratch succeeds in only ~half the
+# episodes, so the prior keeps the paper's 1e5.
 DEMO_BUDGETS = {
-    "cartpole": 50_000,
-    "mountaincar": 50_000,
-    "highway-fast": 20_000,
-    "highway": 20_000,
-    "parking": 100_000,
-    "hopper": 100_000,
-    "ant": 100_000,
-    "humanoid": 100_000,
+    "cartpole": (100_000, 50_000),
+    "mountaincar": (100_000, 50_000),
+    "highway-fast": (20_000, 20_000),
+    "highway": (20_000, 20_000),
+    "parking": (100_000, 100_000),
+    "hopper": (100_000, 100_000),
+    "ant": (100_000, 100_000),
+    "humanoid": (100_000, 100_000),
 }
 
 
@@ -61,7 +64,9 @@ def run_demo(
         raise RQError("--episodes must be at least 1")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    budget = int(timesteps or DEMO_BUDGETS.get(task_obj.name, 50_000))
+    prior_budget, budget = DEMO_BUDGETS.get(task_obj.name, (100_000, 50_000))
+    if timesteps:
+        prior_budget = budget = int(timesteps)
     discrete = isinstance(task_obj.spaces()[1], gym.spaces.Discrete)
     algo = "soft-dqn" if discrete else "sac"
     addon = task_obj.default_addon_path
@@ -76,12 +81,12 @@ def run_demo(
         t0 = time.time()
         if console is not None:
             console.print(
-                f"[bold]1/4[/] training a {algo} prior on {task_obj.name}'s basic reward ({budget} steps)"
+                f"[bold]1/4[/] training a {algo} prior on {task_obj.name}'s basic reward ({prior_budget} steps)"
             )
         train_prior(
             task_obj,
             algo,
-            timesteps=budget,
+            timesteps=prior_budget,
             seed=seed,
             out=prior_dir,
             eval_episodes=0,
@@ -132,12 +137,12 @@ def run_demo(
     )
     timings["pictures"] = time.time() - t0
     timings["total"] = time.time() - t_start
-    report = _report(task_obj, results, out, budget, episodes, traj, gif, timings)
+    report = _report(task_obj, results, out, prior_budget, budget, episodes, traj, gif, timings)
     atomic_write_text(out / "report.md", report)
     return {"report": str(out / "report.md"), "results": results, "timings": timings}
 
 
-def _report(task, results, out: Path, budget: int, episodes: int, traj, gif, timings) -> str:
+def _report(task, results, out: Path, prior_budget: int, budget: int, episodes: int, traj, gif, timings) -> str:
     table = (out / "compare" / "results.md").read_text()
     files = results.get("files", {})
 
@@ -147,8 +152,7 @@ def _report(task, results, out: Path, budget: int, episodes: int, traj, gif, tim
     lines = [
         f"# rq demo: {task.name}",
         "",
-        f"A {'soft-DQN' if results['settings'].get('timesteps') else ''} prior trained on the basic reward "
-        f"({task.basic_text}) for {budget} steps, customized by residual Q-learning with the add-on "
+        f"A prior trained on the basic reward ({task.basic_text}) for {prior_budget} steps, customized by residual Q-learning with the add-on "
         f"`{task.addon_text}` ({budget} steps), against the greedy baseline (appendix F.1) with the same "
         f"budget; all evaluated on the same {episodes} episodes.",
         "",
