@@ -18,7 +18,9 @@ training we measure on states visited by the prior:
 ``ratio = omega' * prior_gap / addon_range``. Above 10 the prior term dominates any add-on
 signal and customization will barely move the policy: we warn. ``--omega-prime auto`` picks
 ``omega' = AUTO_RATIO * addon_range / prior_gap`` (capped at alpha_hat), i.e. the prior's
-preference between actions is worth ``AUTO_RATIO`` steps of the add-on's range.
+preference between actions is worth ``AUTO_RATIO`` (= 1) step of the add-on's range. Measured
+(benchmarks/results/customize.md, plain SB3 PPO CartPole prior, 5e4 steps): at ratio 134, 13
+and 5 the policy did not move; at ratio 1.3 it did. Soft-DQN priors customized well at 3-14.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ from rqcli.runs import new_run_dir, write_run_files
 from rqcli.tasks import Task, get_task
 from rqcli.training import RunResult, _learn, check_timesteps
 
-AUTO_RATIO = 5.0
+AUTO_RATIO = 1.0
 WARN_RATIO = 10.0
 DQN_FAMILY = {"soft-dqn", "dqn", "residual-dqn"}
 SAC_FAMILY = {"sac", "residual-sac"}
