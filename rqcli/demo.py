@@ -93,7 +93,10 @@ def run_demo(
             progress=progress,
         )
         timings["prior"] = time.time() - t0
-    prior = prior_dir / "model.zip"
+    # rl_zoo3's convention: the best of the periodic evaluations (basic reward), since soft-DQN's
+    # final CartPole snapshot can land in one of its oscillations (measured: 47.5% success at the
+    # last step, 97% for the best evaluation, same run)
+    prior = prior_dir / "best_model.zip" if (prior_dir / "best_model.zip").exists() else prior_dir / "model.zip"
 
     if console is not None:
         console.print(
