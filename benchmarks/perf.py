@@ -38,84 +38,9 @@ REWARDS = ROOT.parent / "rewards"
 
 def residual_part(dqn_steps: int, sac_steps: int, repeats: int) -> dict:
     import perf_residual as pr
-    from stable_baselines3 import DQN, SAC
 
-    from rqcli.addons import load_addon
-    from rqcli.algos.residual_dqn import ResidualSoftDQN
-    from rqcli.algos.residual_sac import ResidualSAC
-    from rqcli.algos.soft_dqn import SoftDQN
-    from rqcli.channels import make_vec_env
-    from rqcli.config import algo_kwargs, resolve_hyperparams
-    from rqcli.tasks import get_task
-
-    # the same setup as perf_residual.main(), without writing its result file
-    cp = get_task("cartpole")
-    cp_addon = load_addon(str(REWARDS / "cartpole_center.yaml"), cp)
-    hp = resolve_hyperparams("soft-dqn", "cartpole")
-    kw = {k: v for k, v in algo_kwargs(hp).items() if k != "alpha"}
-    kw["learning_starts"] = 1000
-    prior = pr._prior(cp, SoftDQN, hp, RUNS / "perf" / "cartpole_prior.zip")
-
-    def sb3_dqn():
-        return DQN(
-            "MlpPolicy",
-            make_vec_env(cp, cp_addon, channel="addon", seed=0),
-            seed=0,
-            device="cpu",
-            **kw,
-        )
-
-    def residual_dqn():
-        return ResidualSoftDQN(
-            "MlpPolicy",
-            make_vec_env(cp, cp_addon, channel="addon", seed=0),
-            prior=prior,
-            omega_prime=1.0,
-            alpha_hat=1.0,
-            seed=0,
-            device="cpu",
-            **kw,
-        )
-
-    mc = get_task("mountaincar")
-    mc_addon = load_addon(str(REWARDS / "mountaincar_no_negative.py"), mc)
-    hp = resolve_hyperparams("sac", "mountaincar")
-    skw = algo_kwargs(hp, 1)
-    sprior = pr._prior(mc, SAC, hp, RUNS / "perf" / "mountaincar_prior.zip", 1)
-    skw_res = {k: v for k, v in skw.items() if k != "ent_coef"}
-
-    def sb3_sac():
-        return SAC(
-            "MlpPolicy",
-            make_vec_env(mc, mc_addon, channel="addon", seed=0),
-            seed=0,
-            device="cpu",
-            **skw,
-        )
-
-    def residual_sac():
-        return ResidualSAC(
-            "MlpPolicy",
-            make_vec_env(mc, mc_addon, channel="addon", seed=0),
-            prior=sprior,
-            omega_prime=0.1,
-            alpha_hat=0.1,
-            seed=0,
-            device="cpu",
-            **skw_res,
-        )
-
-    return {
-        "rows": [
-            pr._compare(
-                "CartPole: residual soft DQN / SB3 DQN", sb3_dqn, residual_dqn, dqn_steps, repeats
-            ),
-            pr._compare(
-                "MountainCar: residual SAC / SB3 SAC", sb3_sac, residual_sac, sac_steps, repeats
-            ),
-        ],
-        "repeats": repeats,
-    }
+    # the setup and timers of perf_residual.py, without writing its result file
+    return {"rows": pr.run(dqn_steps, sac_steps, repeats), "repeats": repeats}
 
 
 def eval_part(episodes: int) -> dict:

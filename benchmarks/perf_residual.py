@@ -13,7 +13,7 @@ import statistics
 import time
 
 import torch
-from common import RESULTS, RUNS
+from common import RESULTS, ROOT, RUNS
 from stable_baselines3 import DQN, SAC
 
 from rqcli.addons import load_addon
@@ -25,6 +25,8 @@ from rqcli.config import algo_kwargs, resolve_hyperparams
 from rqcli.io_utils import atomic_write_text
 from rqcli.priors import load_prior
 from rqcli.tasks import get_task
+
+REWARDS = ROOT.parent / "rewards"
 
 
 def _prior(task, algo_cls, hp, path, action_dim=None):
@@ -43,90 +45,77 @@ def time_learn(make, steps: int) -> float:
     return (time.perf_counter() - t0) / steps
 
 
+def run(dqn_steps: int, sac_steps: int, repeats: int) -> list[dict]:
+    """Time residual vs vanilla on CartPole (soft DQN / DQN) and MountainCar (SAC); one row each."""
+    torch.set_num_threads(1)
+    rows = []
+    cp = get_task("cartpole")
+    cp_addon = load_addon(str(REWARDS / "cartpole_center.yaml"), cp)
+    hp = resolve_hyperparams("soft-dqn", "cartpole")
+    kw = {k: v for k, v in algo_kwargs(hp).items() if k != "alpha"}
+    kw["learning_starts"] = 1000
+    prior = _prior(cp, SoftDQN, hp, RUNS / "perf" / "cartpole_prior.zip")
+
+    def cp_env():
+        return make_vec_env(cp, cp_addon, channel="addon", seed=0)
+
+    rows.append(
+        _compare(
+            "CartPole: residual soft DQN / SB3 DQN",
+            lambda: DQN("MlpPolicy", cp_env(), seed=0, device="cpu", **kw),
+            lambda: ResidualSoftDQN(
+                "MlpPolicy",
+                cp_env(),
+                prior=prior,
+                omega_prime=1.0,
+                alpha_hat=1.0,
+                seed=0,
+                device="cpu",
+                **kw,
+            ),
+            dqn_steps,
+            repeats,
+        )
+    )
+
+    mc = get_task("mountaincar")
+    mc_addon = load_addon(str(REWARDS / "mountaincar_no_negative.py"), mc)
+    hp = resolve_hyperparams("sac", "mountaincar")
+    kw = algo_kwargs(hp, 1)
+    sprior = _prior(mc, SAC, hp, RUNS / "perf" / "mountaincar_prior.zip", 1)
+    kw_res = {k: v for k, v in kw.items() if k != "ent_coef"}
+
+    def mc_env():
+        return make_vec_env(mc, mc_addon, channel="addon", seed=0)
+
+    rows.append(
+        _compare(
+            "MountainCar: residual SAC / SB3 SAC",
+            lambda: SAC("MlpPolicy", mc_env(), seed=0, device="cpu", **kw),
+            lambda: ResidualSAC(
+                "MlpPolicy",
+                mc_env(),
+                prior=sprior,
+                omega_prime=0.1,
+                alpha_hat=0.1,
+                seed=0,
+                device="cpu",
+                **kw_res,
+            ),
+            sac_steps,
+            repeats,
+        )
+    )
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--dqn-steps", type=int, default=20000)
     ap.add_argument("--sac-steps", type=int, default=6000)
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
-    torch.set_num_threads(1)
-    rows = []
-
-    cp = get_task("cartpole")
-    cp_addon = load_addon("rewards/cartpole_center.yaml", cp)
-    hp = resolve_hyperparams("soft-dqn", "cartpole")
-    kw = {k: v for k, v in algo_kwargs(hp).items() if k != "alpha"}
-    kw["learning_starts"] = 1000
-    prior = _prior(cp, SoftDQN, hp, RUNS / "perf" / "cartpole_prior.zip")
-
-    def sb3_dqn():
-        return DQN(
-            "MlpPolicy",
-            make_vec_env(cp, cp_addon, channel="addon", seed=0),
-            seed=0,
-            device="cpu",
-            **kw,
-        )
-
-    def residual_dqn():
-        return ResidualSoftDQN(
-            "MlpPolicy",
-            make_vec_env(cp, cp_addon, channel="addon", seed=0),
-            prior=prior,
-            omega_prime=1.0,
-            alpha_hat=1.0,
-            seed=0,
-            device="cpu",
-            **kw,
-        )
-
-    rows.append(
-        _compare(
-            "CartPole: residual soft DQN / SB3 DQN",
-            sb3_dqn,
-            residual_dqn,
-            args.dqn_steps,
-            args.repeats,
-        )
-    )
-
-    mc = get_task("mountaincar")
-    mc_addon = load_addon("rewards/mountaincar_no_negative.py", mc)
-    hp = resolve_hyperparams("sac", "mountaincar")
-    kw = algo_kwargs(hp, 1)
-    sprior = _prior(mc, SAC, hp, RUNS / "perf" / "mountaincar_prior.zip", 1)
-    kw_res = {k: v for k, v in kw.items() if k != "ent_coef"}
-
-    def sb3_sac():
-        return SAC(
-            "MlpPolicy",
-            make_vec_env(mc, mc_addon, channel="addon", seed=0),
-            seed=0,
-            device="cpu",
-            **kw,
-        )
-
-    def residual_sac():
-        return ResidualSAC(
-            "MlpPolicy",
-            make_vec_env(mc, mc_addon, channel="addon", seed=0),
-            prior=sprior,
-            omega_prime=0.1,
-            alpha_hat=0.1,
-            seed=0,
-            device="cpu",
-            **kw_res,
-        )
-
-    rows.append(
-        _compare(
-            "MountainCar: residual SAC / SB3 SAC",
-            sb3_sac,
-            residual_sac,
-            args.sac_steps,
-            args.repeats,
-        )
-    )
+    rows = run(args.dqn_steps, args.sac_steps, args.repeats)
     lines = [
         "# Residual vs vanilla step time (issue 4)",
         "",
