@@ -96,7 +96,11 @@ def run_demo(
     # rl_zoo3's convention: the best of the periodic evaluations (basic reward), since soft-DQN's
     # final CartPole snapshot can land in one of its oscillations (measured: 47.5% success at the
     # last step, 97% for the best evaluation, same run)
-    prior = prior_dir / "best_model.zip" if (prior_dir / "best_model.zip").exists() else prior_dir / "model.zip"
+    prior = (
+        prior_dir / "best_model.zip"
+        if (prior_dir / "best_model.zip").exists()
+        else prior_dir / "model.zip"
+    )
 
     if console is not None:
         console.print(
@@ -145,7 +149,9 @@ def run_demo(
     return {"report": str(out / "report.md"), "results": results, "timings": timings}
 
 
-def _report(task, results, out: Path, prior_budget: int, budget: int, episodes: int, traj, gif, timings) -> str:
+def _report(
+    task, results, out: Path, prior_budget: int, budget: int, episodes: int, traj, gif, timings
+) -> str:
     table = (out / "compare" / "results.md").read_text()
     files = results.get("files", {})
 
