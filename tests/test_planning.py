@@ -495,3 +495,60 @@ def test_bad_inputs():
     obs, _ = bare.reset(seed=0)
     with pytest.raises(RQError, match="RewardChannels"):
         ResidualMENTS(prior, 2, iterations=2).search(bare, obs)
+
+
+# ---- skipping highway observations on rollout steps ------------------------------------------
+
+
+def test_unobserved_highway_steps_match_normal_steps():
+    from rqcli.planning.simulators import step_unobserved, unobserved_steps_problem
+
+    task = get_task("highway-fast")
+    addon = load_addon("rewards/highway_right_lane.yaml", task)
+    a = make_env(task, addon, channel="addon", monitor=False)
+    b = make_env(task, addon, channel="addon", monitor=False)
+    a.reset(seed=3)
+    b.reset(seed=3)
+    assert unobserved_steps_problem(a) is None
+    for action in (1, 3, 0, 1, 4, 2):
+        _, ra, ta, ua, ia = a.step(action)
+        _, rb, tb, ub, ib = step_unobserved(b, action)
+        assert (ra, ta, ua) == (rb, tb, ub)
+        assert ia["rq"] == ib["rq"] and ia["rq_features"] == ib["rq_features"]
+        if ta or ua:
+            break
+    np.testing.assert_array_equal(a.unwrapped.vehicle.position, b.unwrapped.vehicle.position)
+
+
+def test_search_without_rollout_observations_builds_the_same_tree():
+    task = get_task("highway-fast")
+    addon = load_addon("rewards/highway_right_lane.yaml", task)
+    env = make_env(task, addon, channel="addon", monitor=False)
+    obs, _ = env.reset(seed=2)
+    start = snapshot(env)  # the search moves env: both searches start from this state
+    roots = []
+    for observe in (True, False):
+        planner = ResidualMENTS(
+            UniformPrior(5),
+            5,
+            iterations=8,
+            horizon=3,
+            gamma=0.8,
+            rng=0,
+            rollout_observations=observe,
+        )
+        roots.append(planner.search(env, obs, state=start))
+    np.testing.assert_array_equal(roots[0].q, roots[1].q)
+    np.testing.assert_array_equal(roots[0].n, roots[1].n)
+
+
+def test_rollout_observations_refused_for_python_addons():
+    task = get_task("highway-fast")
+    addon = load_addon("rewards/highway_right_lane.py", task)
+    env = make_env(task, addon, channel="addon", monitor=False)
+    obs, _ = env.reset(seed=0)
+    planner = ResidualMENTS(
+        UniformPrior(5), 5, iterations=2, horizon=2, rng=0, rollout_observations=False
+    )
+    with pytest.raises(RQError, match="cannot skip"):
+        planner.search(env, obs, state=snapshot(env))
