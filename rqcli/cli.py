@@ -27,6 +27,20 @@ console = Console()
 err_console = Console(stderr=True)
 _STATE = {"debug": False}
 
+# Options shared by the training commands (train-prior, customize, compare).
+HpOption = Annotated[
+    list[str] | None,
+    typer.Option("--hp", help="Override a hyperparameter: key=value (repeatable)."),
+]
+ConfigOption = Annotated[Path | None, typer.Option(help="YAML file of hyperparameters.")]
+CheckpointOption = Annotated[
+    int | None, typer.Option(help="Save model + replay buffer every N steps.")
+]
+EvalEpisodesOption = Annotated[
+    int, typer.Option(help="Episodes of the final evaluation in metrics.json.")
+]
+MetricsJsonOption = Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")]
+
 
 @app.callback()
 def _root(
@@ -133,21 +147,14 @@ def train_prior_cmd(
     out: Annotated[
         Path | None, typer.Option(help="Run directory (default runs/<task>/<algo>_<seed>).")
     ] = None,
-    hp: Annotated[
-        list[str] | None,
-        typer.Option("--hp", help="Override a hyperparameter: key=value (repeatable)."),
-    ] = None,
-    config: Annotated[Path | None, typer.Option(help="YAML file of hyperparameters.")] = None,
-    checkpoint_every: Annotated[
-        int | None, typer.Option(help="Save model + replay buffer every N steps.")
-    ] = None,
+    hp: HpOption = None,
+    config: ConfigOption = None,
+    checkpoint_every: CheckpointOption = None,
     resume: Annotated[
         Path | None, typer.Option(help="Continue an interrupted run directory.")
     ] = None,
-    eval_episodes: Annotated[
-        int, typer.Option(help="Episodes of the final evaluation in metrics.json.")
-    ] = 20,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")] = False,
+    eval_episodes: EvalEpisodesOption = 20,
+    as_json: MetricsJsonOption = False,
 ) -> None:
     """Train a prior on the task's basic reward (RL, or GAIL/BC from an expert)."""
     from rqcli import imitation_priors, training
@@ -298,20 +305,14 @@ def customize(
     warmstart_scale: Annotated[
         float | None, typer.Option(help="The warm-start factor on omega'.")
     ] = None,
-    hp: Annotated[
-        list[str] | None, typer.Option("--hp", help="Override a hyperparameter: key=value.")
-    ] = None,
-    config: Annotated[Path | None, typer.Option(help="YAML file of hyperparameters.")] = None,
-    checkpoint_every: Annotated[
-        int | None, typer.Option(help="Save model + replay buffer every N steps.")
-    ] = None,
+    hp: HpOption = None,
+    config: ConfigOption = None,
+    checkpoint_every: CheckpointOption = None,
     resume: Annotated[
         Path | None, typer.Option(help="Continue an interrupted customization run.")
     ] = None,
-    eval_episodes: Annotated[
-        int, typer.Option(help="Episodes of the final evaluation in metrics.json.")
-    ] = 20,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")] = False,
+    eval_episodes: EvalEpisodesOption = 20,
+    as_json: MetricsJsonOption = False,
 ) -> None:
     """Customize a prior to an add-on reward with residual Q-learning (DQN or SAC)."""
     from rqcli import customize as lib
@@ -639,9 +640,7 @@ def compare_cmd(
     prior_temperature: Annotated[
         float | None, typer.Option(help="Boltzmann temperature for a plain DQN prior.")
     ] = None,
-    hp: Annotated[
-        list[str] | None, typer.Option("--hp", help="Override a hyperparameter: key=value.")
-    ] = None,
+    hp: HpOption = None,
     mcts_iterations: Annotated[int, typer.Option(help="MCTS iterations per decision.")] = 50,
     mcts_horizon: Annotated[int, typer.Option(help="MCTS horizon.")] = 6,
     mcts_episodes: Annotated[int, typer.Option(help="Episodes for mcts (costly).")] = 20,

@@ -621,6 +621,11 @@ def compare(
     addon_obj = load_addon(addon, task_obj)
     # fail fast, before any training: the prior must give log-probabilities on this task
     prior_obj = load_prior(prior_path, task_obj, temperature=prior_temperature)
+    unknown = set(mcts_kwargs or {}) - MCTS_KEYS
+    if unknown:
+        raise RQError(
+            f"unknown MCTS settings {sorted(unknown)}; known: {', '.join(sorted(MCTS_KEYS))}"
+        )
     mcts_settings = None
     if "mcts" in methods:
         mcts_settings = _mcts_settings(
@@ -634,12 +639,6 @@ def compare(
             min(episodes, mcts_episodes),
             resolve_hyperparams,
         )
-    elif mcts_kwargs:
-        unknown = set(mcts_kwargs) - MCTS_KEYS
-        if unknown:
-            raise RQError(
-                f"unknown MCTS settings {sorted(unknown)}; known: {', '.join(sorted(MCTS_KEYS))}"
-            )
 
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -776,12 +775,7 @@ def _mcts_settings(
     n_episodes,
     resolve_hyperparams,
 ) -> dict[str, Any]:
-    kwargs = dict(mcts_kwargs or {})
-    unknown = set(kwargs) - MCTS_KEYS
-    if unknown:
-        raise RQError(
-            f"unknown MCTS settings {sorted(unknown)}; known: {', '.join(sorted(MCTS_KEYS))}"
-        )
+    kwargs = dict(mcts_kwargs or {})  # keys checked by compare()
     residual = resolve_hyperparams("residual", task_obj.name, None, hp)
     w = kwargs.pop(
         "omega_prime", omega_prime if omega_prime is not None else residual.get("omega_prime", 1.0)
