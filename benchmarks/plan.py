@@ -26,6 +26,7 @@ import argparse
 import os
 import platform
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -42,7 +43,7 @@ from rqcli.tasks import get_task
 SEED = 1_000_000  # the evaluation seeds of benchmarks/customize.py
 CARTPOLE_PRIOR = RUNS / "priors" / "cartpole-soft-dqn" / "model.zip"
 CARTPOLE_ADDON = ROOT.parent / "rewards" / "cartpole_center.yaml"
-HIGHWAY_PRIOR = RUNS / "priors" / "highway-fast-soft-dqn" / "model.zip"
+HIGHWAY_PRIOR = RUNS / "priors" / "highway-fast-soft-dqn-1e5" / "model.zip"
 HIGHWAY_ADDON = ROOT.parent / "rewards" / "highway_right_lane.yaml"
 
 
@@ -275,65 +276,123 @@ def report(res: dict) -> str:
     ]
     if res.get("highway") is None:
         lines += [
-            "Not run: no highway-fast prior was trained in this session "
-            f"(`{HIGHWAY_PRIOR.relative_to(ROOT.parent)}` does not exist; 5e5 soft-DQN steps at ~50 "
-            "steps/s are ~3 h on this machine). Planner speed on highway-fast is measured with an "
-            "untrained prior in plan_speed.md.",
+            "Not run: no highway-fast prior "
+            f"(`{HIGHWAY_PRIOR.relative_to(ROOT.parent)}` does not exist; train it with "
+            "`benchmarks/priors.py --only highway-fast-soft-dqn-1e5`).",
         ]
     else:
-        h = res["highway"]
-        lines += [
-            f"Prior `{HIGHWAY_PRIOR.relative_to(ROOT.parent)}`, {h['episodes']} episodes, "
-            f"{h['iterations']} iterations, horizon {h['horizon']}, wall {h['wall_s']:.0f} s.",
-            "",
-            "| policy | success | lane | basic return | add-on return |",
-            "|---|---:|---:|---:|---:|",
-        ]
-        for name in ("prior", "planner"):
-            recs = h[name]
-            succ = np.mean([r["success"] for r in recs])
-            lines.append(
-                f"| {name} | {100 * succ:.0f}% | {_ms(r['lane'] for r in recs)} | "
-                f"{_ms(r['basic_return'] for r in recs)} | {_ms(r['addon_return'] for r in recs)} |"
-            )
+        lines += highway_report(res["highway"])
     lines += [
         "",
         f"Reproduce: `.venv/bin/python benchmarks/plan.py --episodes {res['episodes']} --iterations "
         f"{s['iterations']} --horizon {s['horizon']}"
         + (f" --max-steps {s['max_steps']}" if s["max_steps"] else "")
-        + "` (resumes from the per-episode json in benchmarks/runs/plan/).",
+        + "`"
+        + (
+            f"; highway: `--highway-only --highway-iterations {res['highway']['settings']['iterations']} "
+            f"--highway-episodes {res['highway']['episodes']}`"
+            if res.get("highway")
+            else ""
+        )
+        + " (both resume from the per-episode json in benchmarks/runs/plan/).",
         "",
     ]
     return "\n".join(lines)
 
 
+def highway_report(h: dict) -> list[str]:
+    s = h["settings"]
+    plan, prior = h["planner"], h["prior"]
+    wall = sum(r["episode_wall_s"] for r in plan)
+    diff = np.array([a["lane"] - b["lane"] for a, b in zip(plan, prior, strict=True)])
+    se = diff.std(ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else float("nan")
+    lines = [
+        f"Task `highway-fast` ({s['vehicles']} vehicles, 3 lanes, 40 decisions at 1 Hz). Prior: soft DQN "
+        f"`{s['prior']}` (see priors.md). Add-on `rewards/highway_right_lane.yaml` (0.5 lane/(lanes-1), "
+        f"lane 0 = leftmost). Planner: **{s['iterations']} iterations, horizon {s['horizon']}**, omega' = "
+        f"alpha_hat = {s['omega_prime']:g}, epsilon {s['epsilon']:g}, gamma {s['gamma']:g} (the prior's), "
+        f"rollouts without observations; **{h['episodes']} episodes**, seeds {SEED}..{SEED + h['episodes'] - 1}, "
+        "the prior alone deterministic on the same seeds.",
+        "",
+        "| policy | episodes | success | lane fraction | right-lane share | basic return | add-on return | length | wall time |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, recs, t in (
+        ("prior alone", prior, f"{h['prior_wall_s']:.1f} s"),
+        (f"planner ({s['iterations']} it, H {s['horizon']})", plan, f"{wall:.0f} s"),
+    ):
+        succ = np.mean([bool(r["success"]) for r in recs])
+        lines.append(
+            f"| {name} | {len(recs)} | {100 * succ:.0f}% | {_ms(r['lane'] for r in recs)} | "
+            f"{_ms(r['right_lane_share'] for r in recs)} | {_ms(r['basic_return'] for r in recs)} | "
+            f"{_ms(r['addon_return'] for r in recs)} | {_ms(r['length'] for r in recs)} | {t} |"
+        )
+    lines += [
+        "",
+        f"Lane fraction, planner - prior, paired per episode: {diff.mean():+.3f} ± {se:.3f} (s.e.). "
+        f"Planner: {np.mean([r['decisions_per_second'] for r in plan]):.2f} decisions/s, "
+        f"{np.mean([r['env_steps_per_decision'] for r in plan]):.0f} env steps/decision, "
+        f"{100 * np.mean([r['outside_env_share'] for r in plan]):.1f}% of planning time outside env steps.",
+    ]
+    return lines
+
+
 def highway(args) -> dict | None:
-    if not HIGHWAY_PRIOR.exists():
+    """Planner vs prior on highway-fast, one episode at a time, resumed from a json per setting."""
+    prior_path = Path(args.highway_prior)
+    if not prior_path.exists():
         return None
     task = get_task("highway-fast")
     addon = load_addon(str(HIGHWAY_ADDON), task)
-    prior = load_prior(HIGHWAY_PRIOR, task)
-    t0 = time.perf_counter()
-    planned = plan_episodes(
-        task,
-        prior,
-        addon,
-        episodes=args.highway_episodes,
-        seed=SEED,
-        iterations=args.highway_iterations,
-        horizon=6,
-        rollout_observations=False,
-    )
-    base = evaluate(str(HIGHWAY_PRIOR), task, addon, episodes=args.highway_episodes, seed=SEED)[
-        "episodes"
-    ]
-    return {
-        "episodes": args.highway_episodes,
+    prior = load_prior(prior_path, task)
+    s = {
+        "prior": str(prior_path),
         "iterations": args.highway_iterations,
         "horizon": 6,
-        "planner": planned,
-        "prior": base,
-        "wall_s": time.perf_counter() - t0,
+        "omega_prime": 1.0,
+        "alpha_hat": 1.0,
+        "epsilon": 1.0,
+        "gamma": float(prior.model.gamma),
+        "vehicles": int(task.config.get("vehicles_count", 0)),
+    }
+    path = RUNS / "plan" / f"highway-fast_it{s['iterations']}_h{s['horizon']}.json"
+    state = load_json(path, None)
+    if state is None or state["settings"] != s:
+        state = {"settings": s, "records": {}}
+    for i in range(args.highway_episodes):
+        if str(i) in state["records"]:
+            continue
+        t0, c0 = time.perf_counter(), time.process_time()
+        rec = plan_episodes(
+            task,
+            prior,
+            addon,
+            episodes=1,
+            seed=SEED + i,
+            iterations=s["iterations"],
+            horizon=s["horizon"],
+            omega_prime=s["omega_prime"],
+            alpha_hat=s["alpha_hat"],
+            epsilon=s["epsilon"],
+            rollout_observations="auto",
+        )[0]
+        rec["episode_wall_s"] = time.perf_counter() - t0
+        rec["episode_cpu_s"] = time.process_time() - c0
+        state["records"][str(i)] = rec
+        atomic_write_json(path, state)
+        print(
+            f"highway planner episode {i}: length {rec['length']}, lane {rec['lane']:.3f}, "
+            f"success {rec['success']}, {rec['episode_wall_s']:.0f} s wall",
+            flush=True,
+        )
+    t0 = time.perf_counter()
+    base = evaluate(str(prior_path), task, addon, episodes=args.highway_episodes, seed=SEED)
+    return {
+        "settings": s,
+        "episodes": args.highway_episodes,
+        "planner": [state["records"][str(i)] for i in range(args.highway_episodes)],
+        "prior": base["episodes"],
+        "prior_wall_s": time.perf_counter() - t0,
     }
 
 
@@ -348,8 +407,28 @@ def main() -> None:
     ap.add_argument("--diagnose-decisions", type=int, default=200)
     ap.add_argument("--highway-episodes", type=int, default=20)
     ap.add_argument("--highway-iterations", type=int, default=50)
+    ap.add_argument("--highway-prior", default=str(HIGHWAY_PRIOR))
+    ap.add_argument(
+        "--highway-only",
+        action="store_true",
+        help="run the highway part; reuse the saved CartPole result for the report",
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.highway_only:
+        name = f"cartpole_it{args.iterations}_h{args.horizon}" + (
+            f"_cut{args.max_steps}" if args.max_steps else ""
+        )
+        res = load_json(RUNS / "plan" / f"{name}_result.json", None)
+        if res is None:
+            raise SystemExit(
+                f"no saved CartPole result {name}_result.json: run without --highway-only"
+            )
+        res["highway"] = highway(args)
+        atomic_write_json(RUNS / "plan" / f"{name}_result.json", res)
+        atomic_write_text(RESULTS / "plan.md", report(res))
+        print(report(res))
+        return
     task = get_task("cartpole")
     addon = load_addon(str(CARTPOLE_ADDON), task)
     prior = load_prior(CARTPOLE_PRIOR, task)

@@ -20,9 +20,20 @@ from rqcli.io_utils import atomic_write_json, atomic_write_text
 from rqcli.tasks import get_task
 from rqcli.training import train_prior
 
-RL = [  # name, task, algo, timesteps (Table 2)
-    ("cartpole-soft-dqn", "cartpole", "soft-dqn", 100_000),
-    ("mountaincar-sac", "mountaincar", "sac", 100_000),
+RL = [  # name, task, algo, timesteps, hyperparameter overrides
+    ("cartpole-soft-dqn", "cartpole", "soft-dqn", 100_000, None),  # Table 2
+    ("mountaincar-sac", "mountaincar", "sac", 100_000, None),  # Table 2
+    # Short budgets (the paper: highway 5e5, parking 8e5 steps; ~2.8 h and ~4.7 h here).
+    # Highway: exploration and learning rate rescaled to 1e5 steps (highway-env's DQN example
+    # uses lr 5e-4); parking: 2 envs instead of 4 so a gradient step follows every 2 env steps.
+    (
+        "highway-fast-soft-dqn-1e5",
+        "highway-fast",
+        "soft-dqn",
+        100_000,
+        {"learning_rate": 5e-4, "exploration_fraction": 0.3},
+    ),
+    ("parking-sac-1e5", "parking", "sac", 100_000, {"n_envs": 2}),
 ]
 GAIL = [  # name, task, expert stage, timesteps
     ("cartpole-gail", "cartpole", "cartpole-soft-dqn", 100_000),
@@ -33,7 +44,10 @@ TARGETS = {
     "mountaincar-sac": "success 100%",
     "cartpole-gail": ">= 90% of expert success",
     "mountaincar-gail": ">= 90% of expert success",
+    "highway-fast-soft-dqn-1e5": "a working prior (paper budget 5e5)",
+    "parking-sac-1e5": "a working prior (paper budget 8e5)",
 }
+METRICS = ("abs_x", "n_neg", "right_lane_share", "no_violation")
 
 
 def model_path(name: str):
@@ -54,7 +68,7 @@ def main() -> None:
     args = ap.parse_args()
     only = set(filter(None, args.only.split(",")))
     results = load_json(RESULTS / "priors.json", {})
-    for name, task, algo, steps in RL:
+    for name, task, algo, steps, hp in RL:
         if only and name not in only:
             continue
         if not model_path(name).exists():
@@ -75,6 +89,7 @@ def main() -> None:
                     timesteps=steps,
                     seed=args.seed,
                     out=run_dir,
+                    hp=hp,
                     eval_episodes=0,
                     progress=False,
                     checkpoint_every=10_000,
@@ -144,7 +159,7 @@ def write_markdown(results) -> None:
         ev = entry.get("eval")
         if not ev:
             continue
-        metric = "abs_x" if "abs_x" in ev else "n_neg" if "n_neg" in ev else None
+        metric = next((m for m in METRICS if m in ev), None)
         mtxt = f"{metric} {fmt(ev.get(metric), 3)}" if metric else "-"
         lines.append(
             f"| {name} | {entry.get('timesteps', '-')} | {pct(ev['success_rate'])} | {fmt(ev['basic_return'])} | "

@@ -8,6 +8,9 @@ reward; 200 evaluation episodes, identical for every policy. ``--budget paper`` 
 appendix's step counts (Table 2/3); ``short`` divides them by 10 (and demonstrations by 10) to
 fit a CPU session. Every stage is resumable (run directories under benchmarks/runs/reproduce/).
 Writes benchmarks/results/reproduce-<task>.md with the budget actually used and wall times.
+
+``--prior-rl ZIP`` / ``--prior-il ZIP`` reuse priors trained elsewhere (by default the ones
+``benchmarks/priors.py`` trained at the paper budget, when they exist); the report says which.
 """
 
 from __future__ import annotations
@@ -205,6 +208,9 @@ def main() -> None:
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--no-gail", action="store_true", help="only the RL prior")
+    ap.add_argument("--prior-rl", default=None, help="reuse this RL prior zip")
+    ap.add_argument("--prior-il", default=None, help="reuse this GAIL prior zip")
+    ap.add_argument("--no-reuse", action="store_true", help="train the priors here")
     args = ap.parse_args()
     task = get_task(args.task)
     div = 1 if args.budget == "paper" else 10
@@ -212,7 +218,8 @@ def main() -> None:
     seeds = [int(s) for s in args.seeds.split(",")]
     root = RUNS / "reproduce" / f"{task.name}-{args.budget}"
     times: dict[str, float] = {}
-    rl_prior = root / "prior-rl" / "model.zip"
+    reused = _reusable_priors(task.name, args)
+    rl_prior = reused.get("RL") or root / "prior-rl" / "model.zip"
     if not rl_prior.exists():
         t0 = time.time()
         train_prior(
@@ -226,7 +233,7 @@ def main() -> None:
         times["RL prior"] = time.time() - t0
     priors = {"RL": rl_prior}
     if not args.no_gail:
-        il_prior = root / "prior-gail" / "model.zip"
+        il_prior = reused.get("IL") or root / "prior-gail" / "model.zip"
         if not il_prior.exists():
             t0 = time.time()
             train_gail(
@@ -269,6 +276,10 @@ def main() -> None:
         "This 2-core CPU machine.",
         "",
     ]
+    for kind, prior in priors.items():
+        origin = "reused" if kind in reused else "trained by this script"
+        lines.append(f"- {kind} prior: `{prior}` ({origin})")
+    lines.append("")
     for kind, table in tables.items():
         lines += [f"## Ours, {kind} prior", "", table, ""]
     if task.name in PAPER:
@@ -286,6 +297,24 @@ def main() -> None:
     out = RESULTS / f"reproduce-{task.name}.md"
     atomic_write_text(out, "\n".join(lines) + "\n")
     print(out.read_text())
+
+
+def _reusable_priors(task_name: str, args) -> dict:
+    """Priors given on the command line, else the paper-budget ones of benchmarks/priors.py."""
+    from pathlib import Path
+
+    found = {}
+    for kind, given, stage in (
+        ("RL", args.prior_rl, f"{task_name}-{PRIOR_ALGO[task_name]}"),
+        ("IL", args.prior_il, f"{task_name}-gail"),
+    ):
+        if given:
+            found[kind] = Path(given)
+        elif not args.no_reuse and args.budget == "paper":
+            path = RUNS / "priors" / stage / "model.zip"
+            if path.exists():
+                found[kind] = path
+    return found
 
 
 if __name__ == "__main__":

@@ -8,13 +8,20 @@
 
 Every output is an SB3 zip (``model.zip``) that ``rq customize`` uses as a prior.
 
-Variable-length episodes (CartPole, MountainCar end early): we pass imitation's
-``allow_variable_horizon=True`` rather than a fixed-horizon (absorbing-state) wrapper. A
-fixed-horizon wrapper would change the env the prior acts in, its episode ends and so our
-success criteria and metrics; GAIL's termination bias (its reward ``-log(1 - D)`` is >= 0, which
-favours long episodes) pushes towards surviving, which agrees with CartPole's task, and on
-MountainCar the expert reaches the goal in ~100 steps so the discriminator signal dominates.
-The bias is documented, not hidden: see benchmarks/results/priors.md for the measured success.
+Variable-length episodes (CartPole, MountainCar, parking end early): we pass imitation's
+``allow_variable_horizon=True`` rather than a fixed-horizon (absorbing-state) wrapper, which
+would change the env the prior acts in, its episode ends and so our success criteria and
+metrics. What variable horizons do bias is the sign of GAIL's per-step reward (D = the
+discriminator's probability that (s, a) is the expert's):
+
+- ``-log(1 - D)`` (imitation's default) is >= 0, so every extra step pays: right when an
+  episode ends on *failure* (CartPole falls, a crash, a MuJoCo fall), fatal when it ends at the
+  *goal* -- measured: the MountainCar GAIL prior learned to push left for all 999 steps (0%).
+- ``log D`` (the original GAIL paper's cost) is <= 0, so every extra step costs and ending
+  at the goal pays, which is right for goal-terminated tasks (MountainCar, parking).
+
+Both are increasing in D, so they imitate the same occupancy; the task's ``terminates_at``
+picks one (``gail_reward: positive|negative`` in the GAIL hyperparameters overrides it).
 """
 
 from __future__ import annotations
@@ -164,7 +171,6 @@ def train_gail(
     eval_episodes: int = 20,
     command=None,
 ) -> RunResult:
-    from imitation.algorithms.adversarial.gail import GAIL
     from imitation.rewards.reward_nets import BasicRewardNet
     from imitation.util.networks import RunningNorm
 
@@ -198,6 +204,8 @@ def train_gail(
         "generator_hyperparams": yaml_safe(gen_hp),
         "variable_horizon": "imitation allow_variable_horizon=True (see rqcli/imitation_priors.py)",
     }
+    reward_sign = gail_reward_sign(task, ghp)
+    config["gail_reward"] = reward_sign
     run_dir = _start_run(task, "gail", seed, out, runs_root, config, command)
     venv = make_vec_env(task, channel="basic", n_envs=int(gen_hp.get("n_envs", 1)), seed=seed)
     action_dim = (
@@ -220,7 +228,7 @@ def train_gail(
     import logging
 
     logging.getLogger("imitation").setLevel(logging.ERROR)
-    gail = GAIL(
+    gail = _gail_class(reward_sign)(
         demonstrations=trajs,
         demo_batch_size=demo_batch_size,
         gen_replay_buffer_capacity=int(ghp.get("gen_replay_buffer_capacity", 2048)),
@@ -251,10 +259,51 @@ def train_gail(
         "train_wall_time_s": round(wall, 2),
         "demo_stats": demo_stats(trajs),
         "demo_batch_size": demo_batch_size,
+        "gail_reward": reward_sign,
         "eval": final_evaluation(gen, task, episodes=eval_episodes) if eval_episodes else None,
     }
     write_metrics(run_dir, metrics)
     return RunResult(run_dir, model_path, metrics, wall)
+
+
+def gail_reward_sign(task: Task, ghp: dict) -> str:
+    """'positive' = -log(1 - D) >= 0 (failure-terminated tasks), 'negative' = log D <= 0 (goal)."""
+    sign = ghp.get("gail_reward") or ("negative" if task.terminates_at == "goal" else "positive")
+    if sign not in ("positive", "negative"):
+        raise RQError(f"gail_reward must be 'positive' or 'negative', got {sign!r}")
+    return sign
+
+
+def _gail_class(sign: str):
+    """imitation's GAIL, or a subclass whose generator reward is log D instead of -log(1 - D)."""
+    from imitation.algorithms.adversarial.gail import GAIL
+
+    if sign == "positive":
+        return GAIL
+    import torch.nn.functional as F
+    from imitation.rewards.reward_nets import RewardNet
+
+    class LogDReward(RewardNet):
+        # r = log D = log sigmoid(logit): <= 0, so a longer episode never pays by itself
+        def __init__(self, base: RewardNet):
+            super().__init__(base.observation_space, base.action_space, base.normalize_images)
+            self.base = base
+
+        def forward(self, state, action, next_state, done):
+            return F.logsigmoid(self.base.forward(state, action, next_state, done))
+
+    class GoalGAIL(GAIL):
+        @property
+        def reward_train(self) -> RewardNet:
+            if not hasattr(self, "_log_d_reward"):
+                self._log_d_reward = LogDReward(self._processed_reward.base)
+            return self._log_d_reward
+
+        @property
+        def reward_test(self) -> RewardNet:
+            return self.reward_train
+
+    return GoalGAIL
 
 
 def train_bc(

@@ -610,3 +610,55 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, argv, message):
     assert len(lines) == 1, proc.stderr
     assert lines[0].startswith("error: ") and message in lines[0]
     assert "Traceback" not in proc.stderr + proc.stdout
+
+
+def test_gail_reward_sign_follows_how_episodes_end(tmp_path, experts):
+    """Goal-terminated tasks get r = log D <= 0 (no survival bonus), failure-terminated -log(1-D)."""
+    import torch
+    from imitation.rewards.reward_nets import BasicRewardNet
+    from stable_baselines3 import SAC
+
+    from rqcli.channels import make_vec_env
+    from rqcli.imitation_priors import _gail_class, gail_reward_sign
+
+    assert gail_reward_sign(get_task("mountaincar"), {}) == "negative"
+    assert gail_reward_sign(get_task("parking"), {}) == "negative"
+    assert gail_reward_sign(get_task("cartpole"), {}) == "positive"
+    assert gail_reward_sign(get_task("mountaincar"), {"gail_reward": "positive"}) == "positive"
+    with pytest.raises(RQError, match="gail_reward must be"):
+        gail_reward_sign(get_task("cartpole"), {"gail_reward": "up"})
+
+    trajs = collect_demos(experts["mountaincar"], "mountaincar", episodes=1)
+    venv = make_vec_env(get_task("mountaincar"), channel="basic", n_envs=1, seed=0)
+    net = BasicRewardNet(venv.observation_space, venv.action_space)
+    gail = _gail_class("negative")(
+        demonstrations=trajs,
+        demo_batch_size=64,
+        venv=venv,
+        gen_algo=SAC("MlpPolicy", venv, seed=0, device="cpu"),
+        reward_net=net,
+        allow_variable_horizon=True,
+        init_tensorboard=False,
+    )
+    obs = np.asarray(trajs[0].obs[:-1], dtype=np.float32)[:50]
+    acts = np.asarray(trajs[0].acts, dtype=np.float32)[:50]
+    nxt = np.asarray(trajs[0].obs[1:], dtype=np.float32)[:50]
+    dones = np.zeros(len(obs), dtype=bool)
+    # the generator is trained on this reward (imitation wraps venv with reward_train)
+    r = gail.reward_train.predict(obs, acts, nxt, dones)
+    with torch.no_grad():
+        logits = net(*net.preprocess(obs, acts, nxt, dones)).numpy()
+    np.testing.assert_allclose(r, np.log(1 / (1 + np.exp(-logits))), rtol=1e-5, atol=1e-6)
+    assert (r <= 0).all()
+    positive = _gail_class("positive")(
+        demonstrations=trajs,
+        demo_batch_size=64,
+        venv=venv,
+        gen_algo=SAC("MlpPolicy", venv, seed=0, device="cpu"),
+        reward_net=net,
+        allow_variable_horizon=True,
+        init_tensorboard=False,
+    )
+    r_pos = positive.reward_train.predict(obs, acts, nxt, dones)
+    np.testing.assert_allclose(r_pos, -np.log(1 / (1 + np.exp(logits))), rtol=1e-5, atol=1e-6)
+    assert (r_pos >= 0).all()

@@ -59,6 +59,9 @@ class Task:
     feature_names: tuple[str, ...] = ()
     config: dict = field(default_factory=dict)
     family: str = "classic"
+    # What ends an episode before the time limit: "failure" (CartPole falls, a crash) or
+    # "goal" (MountainCar and parking end on success). Imitation uses it (GAIL's reward sign).
+    terminates_at: str = "failure"
 
     def make(self, render_mode: str | None = None) -> gym.Env:
         """A fresh env with the task's configuration (no reward wrapper)."""

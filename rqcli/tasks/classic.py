@@ -73,4 +73,5 @@ MOUNTAINCAR = Task(
     default_addon="mountaincar_no_negative.py",
     addon_text="-0.1*[f < 0]",
     feature_names=("position", "velocity", "force", "neg_force", "at_goal"),
+    terminates_at="goal",
 )

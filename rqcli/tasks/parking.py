@@ -162,6 +162,7 @@ PARKING = Task(
     default_addon="parking_bay_lines.py",
     addon_text="-1 per step touching the bay lines",
     feature_names=("goal_reward", "success", "violation", "speed"),
+    terminates_at="goal",
     config=CONFIG,
     family="highway",
 )
