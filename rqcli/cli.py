@@ -457,6 +457,10 @@ def plan(
     no_prior_in_tree: Annotated[
         bool, typer.Option(help="Leave log pi out of the tree policy (authors' code).")
     ] = False,
+    workers: Annotated[
+        int,
+        typer.Option(help="Processes per decision (root parallelization; iterations split)."),
+    ] = 1,
     out: Annotated[
         Path | None, typer.Option(help="Write metrics.json and episodes.csv here.")
     ] = None,
@@ -510,6 +514,7 @@ def plan(
             gamma=gamma,
             max_steps=max_steps,
             tree_policy_uses_prior=not no_prior_in_tree,
+            workers=workers,
             progress=lambda i, step: bar.update(
                 tid, completed=i * (max_steps or task_obj.max_episode_steps) + step
             ),
@@ -525,6 +530,7 @@ def plan(
         "alpha_hat": alpha_hat,
         "epsilon": epsilon,
         "tree_policy_uses_prior": not no_prior_in_tree,
+        "workers": workers,
     }
     if out is not None:
         write_eval_outputs({"summary": summary, "episodes": records}, out)

@@ -96,6 +96,8 @@ MCTS_KEYS = frozenset(
         "naive",
         "omega_prime",
         "alpha_hat",
+        "rollout_observations",
+        "workers",
     }
 )
 IQM_REPS = 2000

@@ -438,8 +438,9 @@ def test_plan_episodes_cartpole_records():
     ]
 
 
-@pytest.mark.parametrize("naive", [False, True])
-def test_plan_episodes_on_tree_follows_exact_residual_policy(naive):
+@pytest.mark.parametrize("naive,workers", [(False, 1), (True, 1), (False, 2)])
+def test_plan_episodes_on_tree_follows_exact_residual_policy(naive, workers):
+    """The snapshot, naive and root-parallel (2 processes) planners all act exactly."""
     b, depth, gamma, alpha_hat, omega_prime = 3, 3, 0.9, 0.6, 0.9
     r_R, log_pi = random_tables(b, depth, 21)
     task, addon = tree_task(b, depth, r_R)
@@ -455,6 +456,7 @@ def test_plan_episodes_on_tree_follows_exact_residual_policy(naive):
         alpha_hat=alpha_hat,
         gamma=gamma,
         naive=naive,
+        workers=workers,
     )
     exact = tabular_residual_q(b, depth, r_R, log_pi, gamma, alpha_hat, omega_prime)
     s, expected_return = 0, 0.0
@@ -552,3 +554,91 @@ def test_rollout_observations_refused_for_python_addons():
     )
     with pytest.raises(RQError, match="cannot skip"):
         planner.search(env, obs, state=snapshot(env))
+
+
+# ---- root parallelization ---------------------------------------------------------------------
+
+
+def test_split_and_merge_roots_by_hand():
+    from rqcli.planning.parallel import merge_roots, split_iterations
+
+    assert split_iterations(50, 2) == [25, 25] and split_iterations(7, 3) == [3, 2, 2]
+    q, n = merge_roots(
+        [np.array([1.0, 0.0, -2.0]), np.array([3.0, 5.0, 0.0])],
+        [np.array([1, 0, 2]), np.array([3, 1, 0])],
+    )
+    np.testing.assert_allclose(q, [(1 + 9) / 4, 5.0, -2.0])
+    np.testing.assert_array_equal(n, [4, 1, 2])
+    q, n = merge_roots([np.zeros(2)], [np.array([0, 0])])
+    np.testing.assert_array_equal(q, [0.0, 0.0])
+
+
+class HighwayPrior:
+    """A fake highway prior: logits = 3 x the first five observation entries."""
+
+    discrete = True
+
+    def log_prob_all(self, obs):
+        logits = 3.0 * np.asarray(obs, dtype=np.float64).reshape(len(obs), -1)[:, :5]
+        return torch.log_softmax(torch.as_tensor(logits), dim=1)
+
+
+@pytest.mark.parametrize(
+    "task_name,addon_file,prior,n_actions,iterations,horizon",
+    [
+        ("cartpole", "rewards/cartpole_center.yaml", LinearPrior(), 2, 13, 4),
+        # the snapshot of a highway-env road crosses the process boundary
+        ("highway-fast", "rewards/highway_right_lane.yaml", HighwayPrior(), 5, 7, 2),
+    ],
+)
+def test_root_parallel_equals_merged_single_searches(
+    task_name, addon_file, prior, n_actions, iterations, horizon
+):
+    from rqcli.planning.parallel import RootParallelPlanner, merge_roots, split_iterations
+
+    task = get_task(task_name)
+    addon = load_addon(addon_file, task)
+    kwargs = dict(
+        prior=prior, n_actions=n_actions, iterations=iterations, horizon=horizon, epsilon=0.5
+    )
+    real = make_env(task, addon, channel="addon", monitor=False)
+    obs, _ = real.reset(seed=3)
+    for _ in range(2):
+        obs, *_ = real.step(1)
+    state = snapshot(real)
+
+    def make_sim():
+        sim = make_env(task, addon, channel="addon", monitor=False)
+        sim.reset(seed=0)
+        return sim
+
+    with RootParallelPlanner(make_sim, kwargs, workers=2) as par:
+        action = par.plan(obs, state, [7, 1])
+        q_par, n_par = par.last_q, par.last_n
+        assert par.stats.iterations == iterations and par.stats.cores == 2
+    qs, ns = [], []
+    for w, iters in enumerate(split_iterations(iterations, 2)):  # worker w seeded [7, 1, w]
+        single = ResidualMENTS(
+            **{**kwargs, "iterations": iters}, rng=np.random.default_rng([7, 1, w])
+        )
+        root = single.search(make_sim(), obs, state=state)
+        qs.append(root.q)
+        ns.append(root.n)
+    q, n = merge_roots(qs, ns)
+    np.testing.assert_allclose(q_par, q, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(n_par, n)
+    assert n.sum() == iterations
+    assert action == int(np.argmax(q + single.omega_prime * single._node_log_pi(root)))
+
+
+def test_root_parallel_bad_inputs():
+    b, depth = 2, 2
+    r_R, log_pi = random_tables(b, depth, 3)
+    task, addon = tree_task(b, depth, r_R)
+    kw = dict(episodes=1, seed=0, iterations=4, horizon=depth)
+    with pytest.raises(RQError, match="workers must be an integer >= 1"):
+        plan_episodes(task, TablePrior(log_pi), addon, workers=0, **kw)
+    with pytest.raises(RQError, match="naive planner runs in one process"):
+        plan_episodes(task, TablePrior(log_pi), addon, workers=2, naive=True, **kw)
+    with pytest.raises(RQError, match="must not exceed iterations"):
+        plan_episodes(task, TablePrior(log_pi), addon, workers=5, **kw)

@@ -163,10 +163,12 @@ class SearchStats:
     searches: int = 0
     iterations: int = 0
     env_steps: int = 0
-    env_step_time: float = 0.0
-    total_time: float = 0.0
+    env_step_time: float = 0.0  # summed over the processes of a root-parallel search
+    total_time: float = 0.0  # wall time
+    cores: int = 1  # processes searching at once
 
     def add(self, other: SearchStats) -> None:
+        self.cores = max(self.cores, other.cores)
         self.searches += other.searches
         self.iterations += other.iterations
         self.env_steps += other.env_steps
@@ -181,7 +183,7 @@ class SearchStats:
             "planning_seconds": self.total_time,
             "decisions_per_second": self.searches / t,
             "env_steps_per_decision": self.env_steps / d,
-            "outside_env_share": max(0.0, 1.0 - self.env_step_time / t),
+            "outside_env_share": max(0.0, 1.0 - self.env_step_time / (t * self.cores)),
         }
 
 
@@ -430,6 +432,7 @@ def plan_episodes(
     naive: bool = False,
     max_steps: int | None = None,
     rollout_observations: bool | str = True,
+    workers: int = 1,
 ) -> list[dict]:
     """Run ``episodes`` full episodes, the planner choosing every action.
 
@@ -440,7 +443,9 @@ def plan_episodes(
     episodes short (the record then has the summary at the cut, as if truncated). ``naive``
     uses :class:`NaivePlanner`. ``progress(episode_index, step)`` is called after each real step.
     ``rollout_observations`` (True, False or "auto"): see :class:`ResidualMENTS` (the same
-    tree either way; False / "auto" make highway-env rollouts cheaper).
+    tree either way; False / "auto" make highway-env rollouts cheaper). ``workers > 1``
+    splits every decision's iterations over that many processes (root parallelization,
+    :mod:`rqcli.planning.parallel`; a different search, its decision seed ``[seed, i, step]``).
 
     Each record is ``info["rq_episode"]`` of the episode's last step (basic_return,
     addon_return, total_return, length, success, the task's metrics) plus ``decisions``,
@@ -469,10 +474,9 @@ def plan_episodes(
         )
     if gamma is None:
         gamma = float(getattr(getattr(prior, "model", None), "gamma", 0.99))
-    cls = NaivePlanner if naive else ResidualMENTS
-    planner = cls(
-        prior,
-        int(act_space.n),
+    kwargs = dict(
+        prior=prior,
+        n_actions=int(act_space.n),
         iterations=iterations,
         horizon=horizon,
         omega_prime=omega_prime,
@@ -482,19 +486,39 @@ def plan_episodes(
         tree_policy_uses_prior=tree_policy_uses_prior,
         rollout_observations=rollout_observations,
     )
+
+    def make_sim():
+        sim = make_env(task, addon, channel="addon", monitor=False)
+        sim.reset(seed=int(seed))  # its state is overwritten by restore() at every decision
+        return sim
+
+    if int(workers) != workers or workers < 1:
+        raise RQError(f"workers must be an integer >= 1; got {workers}")
+    parallel = None
+    if workers > 1:
+        from rqcli.planning.parallel import RootParallelPlanner
+
+        if naive:
+            raise RQError("the naive planner runs in one process; use workers=1 with naive=True")
+        parallel = RootParallelPlanner(make_sim, kwargs, int(workers))
+        planner, sim = parallel, None
+    else:
+        planner = (NaivePlanner if naive else ResidualMENTS)(**kwargs)
+        sim = make_sim()
     real = make_env(task, addon, channel="addon", monitor=False)
-    sim = make_env(task, addon, channel="addon", monitor=False)
-    sim.reset(seed=int(seed))  # its state is overwritten by restore() at every decision
     records = []
     try:
         for i in range(int(episodes)):
-            planner.rng = np.random.default_rng([int(seed), i])
+            if parallel is None:
+                planner.rng = np.random.default_rng([int(seed), i])
             obs, _ = real.reset(seed=int(seed) + i)
             stats = SearchStats()
             step, record = 0, None
             while record is None:
                 t0 = time.perf_counter()
-                if naive:
+                if parallel is not None:
+                    action = parallel.plan(obs, snapshot(real), [int(seed), i, step])
+                elif naive:
                     action = planner.plan(real, obs)
                 else:
                     action = planner.plan(sim, obs, state=snapshot(real))
@@ -515,5 +539,8 @@ def plan_episodes(
             records.append(record)
     finally:
         real.close()
-        sim.close()
+        if parallel is not None:
+            parallel.close()
+        else:
+            sim.close()
     return records
