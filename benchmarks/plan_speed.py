@@ -21,7 +21,12 @@ action. Before the measurement the script checks ``step_unobserved`` against ``e
 (identical states, rewards, info on random steps) and that it refuses add-ons that read
 observations.
 
-Prior: ``benchmarks/runs/priors/highway-fast-soft-dqn/model.zip`` when it exists, else a freshly
+``--workers K`` (K > 1) adds a fifth variant, ``root-parallel xK, no rollout obs``
+(:class:`rqcli.planning.parallel.RootParallelPlanner`: the iterations split over K processes,
+roots merged): a different search (K shallower trees), so it is compared on wall time only,
+and only means something when K cores are free.
+
+Prior: ``benchmarks/runs/priors/highway-fast-soft-dqn-1e5/model.zip`` when it exists, else a freshly
 initialised soft DQN saved to ``benchmarks/runs/plan/untrained_highway_prior.zip`` (speed does
 not depend on the prior's quality; the tree shape a little). Writes
 ``benchmarks/results/plan_speed.md`` and ``benchmarks/runs/plan/plan_speed.json``.
@@ -50,7 +55,7 @@ from rqcli.tasks import get_task
 
 TASK = "highway-fast"
 ADDON = ROOT.parent / "rewards" / "highway_right_lane.yaml"
-TRAINED_PRIOR = RUNS / "priors" / "highway-fast-soft-dqn" / "model.zip"
+TRAINED_PRIOR = RUNS / "priors" / "highway-fast-soft-dqn-1e5" / "model.zip"
 UNTRAINED_PRIOR = RUNS / "plan" / "untrained_highway_prior.zip"
 VARIANTS = (  # name, planner class, rollout_observations
     ("snapshot", ResidualMENTS, True),
@@ -142,8 +147,10 @@ class _Uniform:
         return np.full((len(obs), 5), -np.log(5.0))
 
 
-def measure(task, addon, prior, iterations: int, horizon: int, decisions: int, seed: int) -> dict:
-    """Run the four variants at ``decisions`` states of one real episode (seed ``seed``)."""
+def measure(
+    task, addon, prior, iterations: int, horizon: int, decisions: int, seed: int, workers: int = 1
+) -> dict:
+    """Run the four variants (five with ``workers`` > 1) at ``decisions`` states of one episode."""
     gamma = float(getattr(prior.model, "gamma", 0.99))
     real = make_env(task, addon, channel="addon", monitor=False)
     sim = make_env(task, addon, channel="addon", monitor=False)
@@ -153,6 +160,19 @@ def measure(task, addon, prior, iterations: int, horizon: int, decisions: int, s
         obs, *_ = real.step(1)
     stats = {name: SearchStats() for name, _, _ in VARIANTS}
     cpu = dict.fromkeys(stats, 0.0)
+    parallel, par_name = None, f"root-parallel x{workers}, no rollout obs"
+    if workers > 1:
+        from rqcli.planning.parallel import RootParallelPlanner
+
+        def make_sim():
+            env = make_env(task, addon, channel="addon", monitor=False)
+            env.reset(seed=seed)
+            return env
+
+        kwargs = dict(prior=prior, n_actions=5, iterations=iterations, horizon=horizon)
+        kwargs.update(gamma=gamma, rollout_observations=False)
+        parallel = RootParallelPlanner(make_sim, kwargs, workers)
+        stats[par_name] = SearchStats()
     for d in range(decisions):
         roots = {}
         for k in range(len(VARIANTS)):  # a rotating order: load changes hit every variant alike
@@ -181,6 +201,14 @@ def measure(task, addon, prior, iterations: int, horizon: int, decisions: int, s
                 f"{planner.stats.env_steps} env steps",
                 flush=True,
             )
+        if parallel is not None:  # a different search: timed (wall), not compared
+            t0 = time.perf_counter()
+            parallel.plan(obs, snapshot(real), [seed, d])
+            parallel.stats.total_time = time.perf_counter() - t0
+            stats[par_name].add(parallel.stats)
+            print(
+                f"  it={iterations} decision {d}: {par_name:26s} {parallel.stats.total_time:6.2f} s"
+            )
         q0, n0, a0 = roots["snapshot"]
         for name, (q, n, a) in roots.items():
             assert np.array_equal(q, q0) and np.array_equal(n, n0) and a == a0, (
@@ -194,6 +222,15 @@ def measure(task, addon, prior, iterations: int, horizon: int, decisions: int, s
     real.close()
     sim.close()
     out = {"iterations": iterations, "horizon": horizon, "decisions": decisions}
+    if parallel is not None:
+        parallel.close()
+        p = stats[par_name].summary()
+        p["speedup_vs_naive_wall"] = stats["naive"].total_time / stats[par_name].total_time
+        p["speedup_vs_naive_no_obs_wall"] = (
+            stats["naive, no rollout obs"].total_time / stats[par_name].total_time
+        )
+        p["workers"] = workers
+        out["parallel"] = p
     for name, _, _ in VARIANTS:
         s = stats[name].summary()
         s["env_step_seconds"] = stats[name].env_step_time
@@ -223,6 +260,7 @@ def run(
     out_md: Path | None = RESULTS / "plan_speed.md",
     heading: str = "#",
     out_json: Path = RUNS / "plan" / "plan_speed.json",
+    workers: int = 1,
 ) -> dict:
     """Measure and write ``out_md`` (None: don't) and ``out_json``; return the results."""
     torch.set_num_threads(1)
@@ -233,7 +271,7 @@ def run(
     check = check_unobserved_steps(task, addon)
     print(f"step_unobserved check passed: {check}", flush=True)
     rows = [
-        measure(task, addon, prior, it, horizon, dec, seed)
+        measure(task, addon, prior, it, horizon, dec, seed, workers)
         for it, dec in zip(iterations, decisions, strict=True)
     ]
     wall = time.perf_counter() - t_start
@@ -247,6 +285,7 @@ def run(
         "rows": rows,
         "wall_time_s": wall,
         "load_average_at_end": os.getloadavg(),
+        "workers": workers,
     }
     atomic_write_json(out_json, result)
     text = report(result, heading)
@@ -313,10 +352,29 @@ def report(r: dict, h: str = "#") -> str:
         "deeper than 150 iterations with 5 actions grows. The planner's own overhead is small here: "
         "the share of planning time outside env steps is the target figure (<= 20%).",
         "",
-        "Root parallelization over the 2 cores was not run: when this was written both cores were busy "
-        "with two other long benchmark jobs (load average 4.5-7), so a second search process would "
-        "time-slice with them rather than add a core, and it changes the search (two trees of half the "
-        "iterations, merged at the root).",
+    ]
+    par_rows = [row for row in r["rows"] if "parallel" in row]
+    if par_rows:
+        lines += [
+            f"Root parallelization (`rq plan --workers {par_rows[0]['parallel']['workers']}`: the "
+            "iterations split over processes, their roots merged by visit counts; a different, "
+            "shallower search), wall time per decision vs the naive planner at the same states:",
+            "",
+        ]
+        for row in par_rows:
+            p = row["parallel"]
+            lines.append(
+                f"- {row['iterations']} iterations, horizon {row['horizon']}: "
+                f"{p['decisions_per_second']:.3f} decisions/s, **{p['speedup_vs_naive_wall']:.2f}x** the "
+                f"naive planner's wall time ({p['speedup_vs_naive_no_obs_wall']:.2f}x the naive planner "
+                "without rollout observations)."
+            )
+    else:
+        lines.append(
+            "Root parallelization (`rq plan --workers K`) was not measured in this run (`--workers 2` "
+            "adds it; it needs free cores)."
+        )
+    lines += [
         "",
         "Reproduce: `.venv/bin/python benchmarks/plan_speed.py "
         f"--iterations {','.join(str(x['iterations']) for x in r['rows'])} "
@@ -334,12 +392,13 @@ def main() -> None:
     )
     ap.add_argument("--horizon", type=int, default=6)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=1, help="> 1 adds the root-parallel variant")
     args = ap.parse_args()
     its = [int(x) for x in args.iterations.split(",")]
     decs = [int(x) for x in args.decisions.split(",")]
     if len(decs) == 1:
         decs = decs * len(its)
-    run(its, decs, args.horizon, args.seed)
+    run(its, decs, args.horizon, args.seed, workers=args.workers)
 
 
 if __name__ == "__main__":
