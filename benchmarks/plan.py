@@ -271,6 +271,10 @@ def report(res: dict) -> str:
         "DQN (benchmarks/customize.py) learns Q_R over the whole discounted future and is the method "
         "that moves |x| on CartPole.",
         "",
+    ]
+    lines += sweep_report(res.get("sweep"), s)
+    lines += [
+        "",
         "## Highway",
         "",
     ]
@@ -298,6 +302,48 @@ def report(res: dict) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def omega_sweep(args, task, prior, addon) -> dict:
+    """CartPole with smaller omega' (= alpha_hat): the planner weighs log pi less against Q_R."""
+    out = {}
+    prior_recs = None
+    for w in [float(x) for x in args.omega_sweep.split(",") if x]:
+        s = {**planner_settings(args), "omega_prime": w, "alpha_hat": w}
+        name = f"cartpole_it{s['iterations']}_h{s['horizon']}_omega{w:g}"
+        state = planner_records(
+            task, prior, addon, s, args.sweep_episodes, RUNS / "plan" / f"{name}.json"
+        )
+        out[f"{w:g}"] = [state["records"][str(i)] for i in range(args.sweep_episodes)]
+    if out:
+        prior_recs, _ = prior_records(
+            task, CARTPOLE_PRIOR, addon, args.sweep_episodes, args.max_steps
+        )
+    return {"episodes": args.sweep_episodes, "planner": out, "prior": prior_recs}
+
+
+def sweep_report(sw: dict, s: dict) -> list[str]:
+    if not sw or not sw.get("planner"):
+        return []
+    lines = [
+        "",
+        f"### omega' sweep (omega' = alpha_hat; {s['iterations']} iterations, horizon {s['horizon']}, "
+        f"{sw['episodes']} episodes, the same seeds)",
+        "",
+        "| policy | mean abs(x) | success | basic return | add-on return | length |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    rows = [("prior alone", sw["prior"])] + [
+        (f"planner, omega' = {w}", recs) for w, recs in sw["planner"].items()
+    ]
+    for name, recs in rows:
+        succ = np.mean([bool(r["success"]) for r in recs])
+        lines.append(
+            f"| {name} | {_ms(r['abs_x'] for r in recs)} | {100 * succ:.0f}% | "
+            f"{_ms(r['basic_return'] for r in recs)} | {_ms(r['addon_return'] for r in recs)} | "
+            f"{_ms(r['length'] for r in recs)} |"
+        )
+    return lines
 
 
 def highway_report(h: dict) -> list[str]:
@@ -408,6 +454,11 @@ def main() -> None:
     ap.add_argument("--highway-episodes", type=int, default=20)
     ap.add_argument("--highway-iterations", type=int, default=50)
     ap.add_argument("--highway-prior", default=str(HIGHWAY_PRIOR))
+    ap.add_argument("--omega-sweep", default="", help="e.g. 0.3,0.1: CartPole with these omega'")
+    ap.add_argument("--sweep-episodes", type=int, default=10)
+    ap.add_argument(
+        "--sweep-only", action="store_true", help="run the sweep; reuse the other saved results"
+    )
     ap.add_argument(
         "--highway-only",
         action="store_true",
@@ -415,16 +466,22 @@ def main() -> None:
     )
     args = ap.parse_args()
     torch.set_num_threads(1)
-    if args.highway_only:
+    if args.highway_only or args.sweep_only:
         name = f"cartpole_it{args.iterations}_h{args.horizon}" + (
             f"_cut{args.max_steps}" if args.max_steps else ""
         )
         res = load_json(RUNS / "plan" / f"{name}_result.json", None)
         if res is None:
-            raise SystemExit(
-                f"no saved CartPole result {name}_result.json: run without --highway-only"
-            )
-        res["highway"] = highway(args)
+            raise SystemExit(f"no saved CartPole result {name}_result.json: run the whole script")
+        new = {}
+        if args.highway_only:
+            new["highway"] = highway(args)
+        if args.sweep_only:
+            task = get_task("cartpole")
+            addon = load_addon(str(CARTPOLE_ADDON), task)
+            new["sweep"] = omega_sweep(args, task, load_prior(CARTPOLE_PRIOR, task), addon)
+        # re-read: a --highway-only and a --sweep-only run may share the file
+        res = {**load_json(RUNS / "plan" / f"{name}_result.json", res), **new}
         atomic_write_json(RUNS / "plan" / f"{name}_result.json", res)
         atomic_write_text(RESULTS / "plan.md", report(res))
         print(report(res))
@@ -453,6 +510,7 @@ def main() -> None:
         "prior": prior_recs,
         "prior_wall_s": prior_wall,
         "highway": highway(args),
+        "sweep": omega_sweep(args, task, prior, addon) if args.omega_sweep else None,
     }
     atomic_write_json(RUNS / "plan" / f"{name}_result.json", res)
     text = report(res)
