@@ -343,6 +343,16 @@ def sweep_report(sw: dict, s: dict) -> list[str]:
             f"{_ms(r['basic_return'] for r in recs)} | {_ms(r['addon_return'] for r in recs)} | "
             f"{_ms(r['length'] for r in recs)} |"
         )
+    base = np.mean([r["abs_x"] for r in sw["prior"]])
+    worse = [w for w, recs in sw["planner"].items() if np.mean([r["abs_x"] for r in recs]) > base]
+    if worse:
+        lines += [
+            "",
+            f"Weighing the prior less does not help: at omega' = {', '.join(worse)} mean abs(x) is above "
+            "the prior's. Over H steps with random rollouts, Q_R(s, .) differs between the two pushes by "
+            "far less than its estimation noise, so trusting it more makes the actions noisier, not "
+            "more centred.",
+        ]
     return lines
 
 
