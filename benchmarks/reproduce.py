@@ -211,6 +211,14 @@ def main() -> None:
     ap.add_argument("--prior-rl", default=None, help="reuse this RL prior zip")
     ap.add_argument("--prior-il", default=None, help="reuse this GAIL prior zip")
     ap.add_argument("--no-reuse", action="store_true", help="train the priors here")
+    ap.add_argument(
+        "--methods",
+        default=None,
+        help="comma-separated subset of prior,residual,greedy,full (default: all of the protocol)",
+    )
+    ap.add_argument(
+        "--hp", action="append", default=[], help="key=value for every trained method (repeat)"
+    )
     args = ap.parse_args()
     task = get_task(args.task)
     div = 1 if args.budget == "paper" else 10
@@ -254,6 +262,8 @@ def main() -> None:
             if kind == "RL"
             else ("prior", "residual", "greedy")
         )
+        if args.methods:
+            methods = tuple(m for m in methods if m in args.methods.split(","))
         t0 = time.time()
         compare(
             task,
@@ -264,6 +274,7 @@ def main() -> None:
             seeds=seeds,
             episodes=args.episodes,
             out=root / f"compare-{kind}",
+            hp=args.hp or None,
             progress=True,
         )
         times[f"{kind} compare"] = time.time() - t0
@@ -271,11 +282,14 @@ def main() -> None:
     lines = [
         f"# Reproduction: {task.name} ({args.budget} budget)",
         "",
-        f"Budget used: {steps} env steps for every prior and every trained method (paper: "
-        f"{PAPER_STEPS[task.name]}), seeds {seeds}, {args.episodes} evaluation episodes. "
+        f"Budget used: {steps} env steps for every trained method (paper: "
+        f"{PAPER_STEPS[task.name]}), seeds {seeds}, {args.episodes} evaluation episodes, "
+        f"methods {args.methods or 'prior, residual, greedy, full (RL prior only)'}. "
         "This 2-core CPU machine.",
         "",
     ]
+    if args.hp:
+        lines += [f"Hyperparameter overrides for every trained method: `{' '.join(args.hp)}`.", ""]
     for kind, prior in priors.items():
         origin = "reused" if kind in reused else "trained by this script"
         lines.append(f"- {kind} prior: `{prior}` ({origin})")
