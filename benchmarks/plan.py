@@ -356,6 +356,13 @@ def sweep_report(sw: dict, s: dict) -> list[str]:
     return lines
 
 
+def _rel(path: str) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(ROOT.parent.resolve()))
+    except ValueError:
+        return path
+
+
 def highway_report(h: dict) -> list[str]:
     s = h["settings"]
     plan, prior = h["planner"], h["prior"]
@@ -364,7 +371,7 @@ def highway_report(h: dict) -> list[str]:
     se = diff.std(ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else float("nan")
     lines = [
         f"Task `highway-fast` ({s['vehicles']} vehicles, 3 lanes, 40 decisions at 1 Hz). Prior: soft DQN "
-        f"`{s['prior']}` (see priors.md). Add-on `rewards/highway_right_lane.yaml` (0.5 lane/(lanes-1), "
+        f"`{_rel(s['prior'])}` (1e5 steps, see priors.md). Add-on `rewards/highway_right_lane.yaml` (0.5 lane/(lanes-1), "
         f"lane 0 = leftmost). Planner: **{s['iterations']} iterations, horizon {s['horizon']}**, omega' = "
         f"alpha_hat = {s['omega_prime']:g}, epsilon {s['epsilon']:g}, gamma {s['gamma']:g} (the prior's), "
         f"rollouts without observations; **{h['episodes']} episodes**, seeds {SEED}..{SEED + h['episodes'] - 1}, "
