@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from common import RESULTS, RUNS
+from common import RESULTS, ROOT, RUNS, load_json
 
 from rqcli.compare import compare
 from rqcli.imitation_priors import train_gail
@@ -307,9 +307,31 @@ def main() -> None:
         ]
         for name, row in PAPER[task.name].items():
             lines.append(f"| {name} | " + " | ".join(row.values()) + " |")
-    lines += ["", "## Wall time", ""] + [f"- {k}: {v:.0f} s" for k, v in times.items()]
+    lines += ["", "## Wall time (this invocation; stages already done are only re-read)", ""] + [
+        f"- {k}: {v:.0f} s" for k, v in times.items()
+    ]
+    lines += [
+        "",
+        "Training wall time per run (as recorded when it ran; resumed stages cost ~0 above):",
+        "",
+    ]
+    for kind in priors:
+        res = load_json(root / f"compare-{kind}" / "results.json", {})
+        for method, entry in res.get("results", {}).items():
+            walls = [
+                ps["train"]["train_wall_time_s"]
+                for ps in entry.get("per_seed", [])
+                if ps.get("train") and ps["train"].get("train_wall_time_s") is not None
+            ]
+            if walls:
+                lines.append(
+                    f"- {kind} {method}: {', '.join(f'{w:.0f}' for w in walls)} s "
+                    f"({len(walls)} run{'s' if len(walls) > 1 else ''})"
+                )
+    lines.append("")
     out = RESULTS / f"reproduce-{task.name}.md"
-    atomic_write_text(out, "\n".join(lines) + "\n")
+    text = "\n".join(lines) + "\n"
+    atomic_write_text(out, text.replace(str(ROOT.parent.resolve()) + "/", ""))  # repo-relative
     print(out.read_text())
 
 
