@@ -10,7 +10,8 @@
 2. ``rq eval`` vs SB3 ``evaluate_policy`` (``benchmarks/eval_speed.py``'s PPO CartPole policy
    and its SB3 runner): ``evaluate`` with 16 in-process envs vs ``evaluate_policy`` on one env;
 3. snapshot planner vs naive planner on highway-fast (``benchmarks/plan_speed.py``, CPU-time
-   ratios, the same tree checked).
+   ratios, the same tree checked), and the root-parallel planner over ``--plan-workers``
+   processes (wall time; needs that many free cores).
 
 Each part writes only into benchmarks/runs/perf/ and this script's
 ``benchmarks/results/perf.md`` (the dedicated scripts' own result files are left alone). With the
@@ -71,7 +72,7 @@ def eval_part(episodes: int) -> dict:
     }
 
 
-def plan_part(iterations, decisions) -> dict:
+def plan_part(iterations, decisions, workers: int = 1) -> dict:
     import plan_speed
 
     return plan_speed.run(
@@ -81,6 +82,7 @@ def plan_part(iterations, decisions) -> dict:
         seed=0,
         out_md=None,
         out_json=RUNS / "perf" / "plan_speed_perf.json",
+        workers=workers,
     )
 
 
@@ -119,6 +121,14 @@ def report(res: dict) -> str:
                 f"{row['snapshot']['cpu_seconds']:.1f} s | **{sp['with rollout obs']:.2f}x** "
                 f"({best:.2f}x without rollout observations) | >= 2x |"
             )
+            if "parallel" in row:
+                p = row["parallel"]
+                lines.append(
+                    f"| highway-fast planning, {row['iterations']} it, H {row['horizon']}: naive / root-parallel "
+                    f"x{p['workers']}, wall time | {row['decisions']} decision(s) | "
+                    f"{row['naive']['planning_seconds']:.1f} s | {p['planning_seconds']:.1f} s | "
+                    f"**{p['speedup_vs_naive_wall']:.2f}x** | >= 2x |"
+                )
             lines.append(
                 f"| highway-fast planning, {row['iterations']} it: share of planning time outside env steps "
                 f"| | | {100 * row['snapshot']['outside_env_share']:.1f}% | | <= 20% |"
@@ -144,6 +154,9 @@ def main() -> None:
     ap.add_argument("--plan-iterations", default="50,150")
     ap.add_argument("--plan-decisions", default="2,1")
     ap.add_argument(
+        "--plan-workers", type=int, default=2, help="root-parallel planner row (1: leave it out)"
+    )
+    ap.add_argument(
         "--report-only", action="store_true", help="rewrite perf.md from runs/perf/perf.json"
     )
     args = ap.parse_args()
@@ -166,7 +179,9 @@ def main() -> None:
     if "plan" in parts:
         its = [int(x) for x in args.plan_iterations.split(",")]
         decs = [int(x) for x in args.plan_decisions.split(",")]
-        res["plan"] = plan_part(its, decs * len(its) if len(decs) == 1 else decs)
+        res["plan"] = plan_part(
+            its, decs * len(its) if len(decs) == 1 else decs, workers=args.plan_workers
+        )
     res["wall_time_s"] = time.perf_counter() - t0
     res["finished"] = time.strftime("%Y-%m-%d %H:%M")
     res["load_average"] = os.getloadavg()
