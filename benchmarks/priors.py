@@ -46,6 +46,8 @@ TARGETS = {
     "mountaincar-gail": ">= 90% of expert success",
     "highway-fast-soft-dqn-1e5": "a working prior (paper budget 5e5)",
     "parking-sac-1e5": "a working prior (paper budget 8e5)",
+    # kept for the record: imitation's default GAIL reward -log(1 - D) on a goal-terminated task
+    "mountaincar-gail-positive-200demos": "(GAIL reward -log(1-D): the failure that log D fixes)",
 }
 METRICS = ("abs_x", "n_neg", "right_lane_share", "no_violation")
 
@@ -97,6 +99,7 @@ def main() -> None:
                 )
             results.setdefault(name, {})["train_wall_time_s"] = round(time.time() - t0, 1)
             results[name]["timesteps"] = int(r.metrics["timesteps"])
+            save(results, name)
         _evaluate(results, name, task, args)
     for name, task, expert, steps in GAIL:
         if only and name not in only:
@@ -121,28 +124,31 @@ def main() -> None:
             results.setdefault(name, {})["train_wall_time_s"] = round(time.time() - t0, 1)
             results[name]["timesteps"] = int(r.metrics["timesteps"])
             results[name]["demo_stats"] = r.metrics["demo_stats"]
+            save(results, name)
         _evaluate(results, name, task, args)
-    save(results)
-    write_markdown(results)
+    write_markdown(load_json(RESULTS / "priors.json", {}))
 
 
-def save(results: dict) -> None:
-    """Merge into the results file (several benchmark processes may write it)."""
+def save(results: dict, name: str) -> None:
+    """Write entry ``name`` into the results file, leaving the others as they are on disk
+    (several benchmark processes may write it; one must not put back another's old entries)."""
     merged = load_json(RESULTS / "priors.json", {})
-    for key, value in results.items():
-        merged.setdefault(key, {}).update(value)
-    results.update(merged)
+    merged[name] = results[name]
     atomic_write_json(RESULTS / "priors.json", merged)
 
 
 def _evaluate(results, name, task, args) -> None:
     entry = results.setdefault(name, {})
+    run_metrics = load_json(model_path(name).parent / "metrics.json", {})
+    for key in ("train_wall_time_s", "timesteps", "demo_stats"):  # if this process didn't train it
+        if key not in entry and key in run_metrics:
+            entry[key] = run_metrics[key]
     if "eval" in entry and entry["eval"]["episodes"] == args.episodes:
         return
     t = get_task(task)
     res = evaluate(model_path(name), t, addon=None, episodes=args.episodes, seed=1_000_000)
     entry["eval"] = res["summary"]
-    save(results)
+    save(results, name)
 
 
 def write_markdown(results) -> None:
