@@ -171,6 +171,13 @@ def write_markdown(results) -> None:
             f"| {name} | {entry.get('timesteps', '-')} | {pct(ev['success_rate'])} | {fmt(ev['basic_return'])} | "
             f"{mtxt} | {entry.get('train_wall_time_s', '-')} s | {TARGETS.get(name, '')} |"
         )
+    for name, _, _, steps, hp in RL:
+        if hp and name in results:
+            over = ", ".join(f"{k}={v}" for k, v in hp.items())
+            lines.append(f"\n{name}: hyperparameter overrides {over} (short budget, see the script).")
+    lines.append(
+        "\nWall times are of one core of a machine that ran another benchmark job at the same time."
+    )
     for name, entry in results.items():
         if "demo_stats" in entry:
             d = entry["demo_stats"]
