@@ -171,7 +171,7 @@ def write_markdown(results) -> None:
             f"| {name} | {entry.get('timesteps', '-')} | {pct(ev['success_rate'])} | {fmt(ev['basic_return'])} | "
             f"{mtxt} | {entry.get('train_wall_time_s', '-')} s | {TARGETS.get(name, '')} |"
         )
-    for name, _, _, steps, hp in RL:
+    for name, _, _, _, hp in RL:
         if hp and name in results:
             over = ", ".join(f"{k}={v}" for k, v in hp.items())
             lines.append(f"\n{name}: hyperparameter overrides {over} (short budget, see the script).")
