@@ -459,7 +459,10 @@ def plan(
     ] = False,
     workers: Annotated[
         int,
-        typer.Option(help="Processes per decision (root parallelization; iterations split)."),
+        typer.Option(
+            help="Processes per decision (root parallelization, iterations split; pays on "
+            "highway-env, not on cheap envs like CartPole)."
+        ),
     ] = 1,
     out: Annotated[
         Path | None, typer.Option(help="Write metrics.json and episodes.csv here.")

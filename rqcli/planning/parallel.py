@@ -14,6 +14,10 @@ iterations, so it is not the same search; it costs one decision's wall time divi
 ``workers``. Worker processes are forked once per :class:`RootParallelPlanner` (they inherit
 the prior and the add-on, nothing is pickled but the root's snapshot and observation) and
 live until :meth:`close`. Results are deterministic for a given seed and worker count.
+
+It pays where a search costs much more than the per-decision exchange (pickling the root
+snapshot, a pipe round trip: ~1 ms): highway-env (2.7-3.0x the naive planner's wall time with
+2 workers, benchmarks/results/plan_speed.md), not CartPole, whose searches take milliseconds.
 """
 
 from __future__ import annotations
@@ -82,7 +86,8 @@ class RootParallelPlanner:
             raise RQError(f"workers must be an integer >= 1; got {workers}")
         if workers > planner_kwargs.get("iterations", 150):
             raise RQError(
-                f"workers ({workers}) must not exceed iterations ({planner_kwargs['iterations']})"
+                f"workers ({workers}) must not exceed iterations ({planner_kwargs['iterations']}); "
+                "use at most one worker per iteration"
             )
         self.workers = int(workers)
         self.total_iterations = int(planner_kwargs.get("iterations", 150))
