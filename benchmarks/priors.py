@@ -174,7 +174,9 @@ def write_markdown(results) -> None:
     for name, _, _, _, hp in RL:
         if hp and name in results:
             over = ", ".join(f"{k}={v}" for k, v in hp.items())
-            lines.append(f"\n{name}: hyperparameter overrides {over} (short budget, see the script).")
+            lines.append(
+                f"\n{name}: hyperparameter overrides {over} (short budget, see the script)."
+            )
     lines.append(
         "\nWall times are of one core of a machine that ran another benchmark job at the same time."
     )

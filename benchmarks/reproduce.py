@@ -16,6 +16,7 @@ Writes benchmarks/results/reproduce-<task>.md with the budget actually used and 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 from common import RESULTS, ROOT, RUNS, load_json
@@ -286,6 +287,8 @@ def main() -> None:
         f"{PAPER_STEPS[task.name]}), seeds {seeds}, {args.episodes} evaluation episodes, "
         f"methods {args.methods or 'prior, residual, greedy, full (RL prior only)'}. "
         "This 2-core CPU machine.",
+        "",
+        "Command: `.venv/bin/python benchmarks/reproduce.py " + " ".join(sys.argv[1:]) + "`",
         "",
     ]
     if args.hp:
