@@ -137,8 +137,13 @@ def diagnose(task, prior, addon, s: dict, decisions: int) -> dict:
     return out
 
 
-def planner_records(task, prior, addon, s: dict, episodes: int, path) -> dict:
-    """Per-episode planner records, resumed from / saved to ``path`` after every episode."""
+def planner_records(
+    task, prior, addon, s: dict, episodes: int, path, metric: str = "abs_x", **plan_kwargs
+) -> dict:
+    """Per-episode planner records, resumed from / saved to ``path`` after every episode.
+
+    ``s``: the settings (planner hyperparameters; a change starts the records afresh);
+    ``plan_kwargs``: further ``plan_episodes`` arguments that do not change the search."""
     state = load_json(path, None)
     if state is None or state["settings"] != s:
         state = {"settings": s, "records": {}}
@@ -157,15 +162,16 @@ def planner_records(task, prior, addon, s: dict, episodes: int, path) -> dict:
             omega_prime=s["omega_prime"],
             alpha_hat=s["alpha_hat"],
             epsilon=s["epsilon"],
-            max_steps=s["max_steps"],
+            max_steps=s.get("max_steps"),
+            **plan_kwargs,
         )[0]
         rec["episode_wall_s"] = time.perf_counter() - t0
         rec["episode_cpu_s"] = time.process_time() - c0
         state["records"][str(i)] = rec
         atomic_write_json(path, state)
         print(
-            f"planner episode {i}: length {rec['length']}, |x| {rec['abs_x']:.3f}, success {rec['success']}, "
-            f"{rec['episode_wall_s']:.0f} s wall / {rec['episode_cpu_s']:.0f} s CPU",
+            f"{task.name} planner episode {i}: length {rec['length']}, {metric} {rec[metric]:.3f}, "
+            f"success {rec['success']}, {rec['episode_wall_s']:.0f} s wall / {rec['episode_cpu_s']:.0f} s CPU",
             flush=True,
         )
     return state
@@ -419,35 +425,9 @@ def highway(args) -> dict | None:
         "vehicles": int(task.config.get("vehicles_count", 0)),
     }
     path = RUNS / "plan" / f"highway-fast_it{s['iterations']}_h{s['horizon']}.json"
-    state = load_json(path, None)
-    if state is None or state["settings"] != s:
-        state = {"settings": s, "records": {}}
-    for i in range(args.highway_episodes):
-        if str(i) in state["records"]:
-            continue
-        t0, c0 = time.perf_counter(), time.process_time()
-        rec = plan_episodes(
-            task,
-            prior,
-            addon,
-            episodes=1,
-            seed=SEED + i,
-            iterations=s["iterations"],
-            horizon=s["horizon"],
-            omega_prime=s["omega_prime"],
-            alpha_hat=s["alpha_hat"],
-            epsilon=s["epsilon"],
-            rollout_observations="auto",
-        )[0]
-        rec["episode_wall_s"] = time.perf_counter() - t0
-        rec["episode_cpu_s"] = time.process_time() - c0
-        state["records"][str(i)] = rec
-        atomic_write_json(path, state)
-        print(
-            f"highway planner episode {i}: length {rec['length']}, lane {rec['lane']:.3f}, "
-            f"success {rec['success']}, {rec['episode_wall_s']:.0f} s wall",
-            flush=True,
-        )
+    state = planner_records(
+        task, prior, addon, s, args.highway_episodes, path, "lane", rollout_observations="auto"
+    )
     t0 = time.perf_counter()
     base = evaluate(str(prior_path), task, addon, episodes=args.highway_episodes, seed=SEED)
     return {
