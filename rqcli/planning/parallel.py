@@ -120,22 +120,18 @@ class RootParallelPlanner:
         self.local.rng = np.random.default_rng(seed + [0])
         root = self.local.search(self.sim, obs, state=state)
         qs, ns = [root.q], [root.n]
-        stats = SearchStats(searches=1)
-        stats.iterations, stats.env_steps = self.local.stats.iterations, self.local.stats.env_steps
-        stats.env_step_time = self.local.stats.env_step_time
+        stats = SearchStats()
+        stats.add(self.local.stats)
         for conn in self._conns:
             q, n, wstats = conn.recv()
             qs.append(q)
             ns.append(n)
-            stats.iterations += wstats.iterations
-            stats.env_steps += wstats.env_steps
-            stats.env_step_time += wstats.env_step_time
+            stats.add(wstats)  # iterations, env steps and env-step time summed over processes
         q, n = merge_roots(qs, ns)
         self.last_q, self.last_n = q, n
         scores = q + self.local.omega_prime * self.local._node_log_pi(root)
-        # wall time of the decision; env_step_time sums over the processes (``cores``)
-        stats.total_time = time.perf_counter() - t0
-        stats.cores = self.workers
+        # one decision; wall time; env_step_time sums over the processes (``cores``)
+        stats.searches, stats.total_time, stats.cores = 1, time.perf_counter() - t0, self.workers
         self.stats = stats
         return int(np.argmax(scores))
 
