@@ -34,6 +34,8 @@ RL = [  # name, task, algo, timesteps, hyperparameter overrides
         {"learning_rate": 5e-4, "exploration_fraction": 0.3},
     ),
     ("parking-sac-1e5", "parking", "sac", 100_000, {"n_envs": 2}),
+    # MuJoCo (appendix H): rl_zoo3's SAC defaults at a tenth of the 1e6 steps (~100 steps/s here).
+    ("hopper-sac-1e5", "hopper", "sac", 100_000, None),
 ]
 GAIL = [  # name, task, expert stage, timesteps
     ("cartpole-gail", "cartpole", "cartpole-soft-dqn", 100_000),
@@ -46,6 +48,7 @@ TARGETS = {
     "mountaincar-gail": ">= 90% of expert success",
     "highway-fast-soft-dqn-1e5": "a working prior (paper budget 5e5)",
     "parking-sac-1e5": "a working prior (paper budget 8e5)",
+    "hopper-sac-1e5": "survives to the time limit (paper budget 1e6)",
     # kept for the record: imitation's default GAIL reward -log(1 - D) on a goal-terminated task
     "mountaincar-gail-positive-200demos": "(GAIL reward -log(1-D): the failure that log D fixes)",
 }

@@ -260,13 +260,14 @@ def demos(
         )
 
 
-def _number_or_auto(value: str | None, flag: str):
-    if value is None or value == "auto":
+def _number_or_auto(value: str | None, flag: str, words: tuple[str, ...] = ("auto",)):
+    if value is None or value in words:
         return value
     try:
         return float(value)
     except ValueError:
-        raise RQError(f"{flag} must be a number or 'auto', got '{value}'") from None
+        choices = " or ".join(f"'{w}'" for w in words)
+        raise RQError(f"{flag} must be a number or {choices}, got '{value}'") from None
 
 
 @app.command()
@@ -281,7 +282,10 @@ def customize(
         typer.Option("--task", "--env", help="Task or gymnasium id (default: the prior's)."),
     ] = None,
     omega_prime: Annotated[
-        str | None, typer.Option(help="Weight of log pi (omega * alpha), a number or 'auto'.")
+        str | None,
+        typer.Option(
+            help="Weight of log pi (omega * alpha): a number, 'auto', or 'prior' (the prior's alpha)."
+        ),
     ] = None,
     alpha_hat: Annotated[
         str | None, typer.Option(help="Temperature of the customized policy ('auto' for SAC).")
@@ -342,7 +346,7 @@ def customize(
         prior,
         addon,
         task=task,
-        omega_prime=_number_or_auto(omega_prime, "--omega-prime"),
+        omega_prime=_number_or_auto(omega_prime, "--omega-prime", ("auto", "prior")),
         alpha_hat=_number_or_auto(alpha_hat, "--alpha-hat"),
         timesteps=timesteps,
         seed=seed,
@@ -643,7 +647,7 @@ def compare_cmd(
         Path, typer.Option(help="Output directory (results.md, results.json, plots, runs/).")
     ] = Path("runs/compare"),
     omega_prime: Annotated[
-        str | None, typer.Option(help="omega' for every method (number or 'auto').")
+        str | None, typer.Option(help="omega' for every method (number, 'auto' or 'prior').")
     ] = None,
     alpha_hat: Annotated[str | None, typer.Option(help="alpha_hat for every method.")] = None,
     prior_temperature: Annotated[
@@ -665,7 +669,7 @@ def compare_cmd(
         episodes=episodes,
         out=out,
         hp=hp,
-        omega_prime=_number_or_auto(omega_prime, "--omega-prime"),
+        omega_prime=_number_or_auto(omega_prime, "--omega-prime", ("auto", "prior")),
         alpha_hat=_number_or_auto(alpha_hat, "--alpha-hat"),
         prior_temperature=prior_temperature,
         mcts_kwargs={"iterations": mcts_iterations, "horizon": mcts_horizon},

@@ -236,11 +236,21 @@ def customize(
         if value is not None:
             hp_all[key] = value
     w = hp_all.get("omega_prime", 1.0)
+    if w == "prior":
+        # omega' = omega * alpha with omega = 1: the prior's own temperature (method.md)
+        w = prior_obj.entropy_temperature()
+        if w is None:
+            raise RQError(
+                f"--omega-prime prior needs a prior trained with an entropy temperature "
+                f"(soft-DQN or SAC); this {prior_obj.algo} prior has none: give a number or 'auto'"
+            )
     if w != "auto":
         try:
             w = float(w)
         except (TypeError, ValueError):
-            raise RQError(f"--omega-prime must be a positive number or 'auto', got {w!r}") from None
+            raise RQError(
+                f"--omega-prime must be a positive number, 'auto' or 'prior', got {w!r}"
+            ) from None
         if w <= 0:
             raise RQError(f"--omega-prime must be > 0 (it weighs the prior's log pi), got {w}")
     a_hat = hp_all.get("alpha_hat", 1.0)

@@ -202,6 +202,23 @@ class PriorPolicy:
             obs = obs.astype(np.float32)
         return self.model.predict(obs, deterministic=deterministic)
 
+    def entropy_temperature(self) -> float | None:
+        """The prior's own max-entropy temperature alpha (soft-DQN ``alpha``, SAC ``ent_coef``,
+        learned or fixed), or None when it was not trained with one (PPO, A2C, TD3, DQN).
+
+        Residual Q-learning's omega' = omega * alpha (method.md), so with omega = 1 this is the
+        omega' that weighs the prior's log pi as much as the prior weighed its basic reward."""
+        if self.algo == "soft-dqn":
+            return float(self.temperature)
+        if self.algo in ("sac", "residual-sac"):
+            log_coef = getattr(self.model, "log_ent_coef", None)
+            if log_coef is not None:
+                return float(th.exp(log_coef.detach()).reshape(-1)[0])
+            coef = getattr(self.model, "ent_coef_tensor", None)
+            if coef is not None:
+                return float(coef.reshape(-1)[0])
+        return None
+
     def describe(self) -> str:
         extra = (
             f", temperature {self.temperature}"

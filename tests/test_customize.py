@@ -15,6 +15,7 @@ from fixtures import (
     cartpole_obs,
     dqn_model,
     mountaincar_obs,
+    onpolicy_model,
     sac_model,
     save,
     soft_dqn_model,
@@ -308,13 +309,56 @@ def test_customize_auto_records_the_chosen_omega(tmp_path, priors):
     assert load_model(result.model_path).omega_prime == pytest.approx(chosen)
 
 
+def test_omega_prime_prior_is_the_priors_own_temperature(tmp_path):
+    # omega' = omega * alpha (omega = 1): SAC's learned ent_coef, SAC's fixed one, soft-DQN's alpha
+    model_hp = {k: v for k, v in SAC_HP.items() if k != "policy_kwargs"}
+    learned = sac_model(ent_coef="auto", **model_hp)
+    with th.no_grad():
+        learned.log_ent_coef.fill_(float(np.log(0.037)))
+    fixed = sac_model(ent_coef=0.02, **model_hp)
+    soft = soft_dqn_model(alpha=0.5)
+    paths = {
+        name: save(m, tmp_path / f"{name}.zip")
+        for name, m in (("learned", learned), ("fixed", fixed), ("soft", soft))
+    }
+    assert load_prior(paths["learned"], MOUNTAINCAR).entropy_temperature() == pytest.approx(0.037)
+    assert load_prior(paths["fixed"], MOUNTAINCAR).entropy_temperature() == pytest.approx(0.02)
+    assert load_prior(paths["soft"], CARTPOLE).entropy_temperature() == pytest.approx(0.5)
+    result = customize(
+        paths["learned"],
+        MC_ADDON,
+        task="mountaincar",
+        omega_prime="prior",
+        alpha_hat="auto",
+        timesteps=64,
+        out=tmp_path / "run",
+        eval_episodes=0,
+        progress=False,
+        hp={**SAC_HP, "learning_starts": 32},
+    )
+    cfg = _config(result.run_dir)
+    assert cfg["hyperparams"]["omega_prime"] == pytest.approx(0.037, rel=1e-5)
+    assert load_model(result.model_path).omega_prime == pytest.approx(0.037, rel=1e-5)
+    # a prior without a temperature: a clear error
+    ppo = save(onpolicy_model(), tmp_path / "ppo.zip")
+    with pytest.raises(RQError, match="needs a prior trained with an entropy temperature"):
+        customize(
+            ppo,
+            CART_ADDON,
+            task="cartpole",
+            omega_prime="prior",
+            out=tmp_path / "p",
+            progress=False,
+        )
+
+
 # ---- bad input --------------------------------------------------------------------------------------
 @pytest.mark.parametrize(
     "kwargs,message",
     [
         (dict(omega_prime=0.0), "omega-prime must be > 0"),
         (dict(omega_prime=-1.0), "omega-prime must be > 0"),
-        (dict(omega_prime="abc"), "omega-prime must be a positive number or 'auto'"),
+        (dict(omega_prime="abc"), "omega-prime must be a positive number, 'auto' or 'prior'"),
         (dict(alpha_hat=0.0), "alpha-hat must be > 0"),
         (dict(alpha_hat="auto"), "only available for continuous actions"),
         (dict(timesteps=0), "positive number"),

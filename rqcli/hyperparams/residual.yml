@@ -19,3 +19,10 @@ parking:
   alpha_hat: auto
   warmstart_steps: 100000
   warmstart_scale: 10.0
+# MuJoCo (appendix H gives no values): omega' = the SAC prior's own learned ent_coef
+# (omega = 1), alpha_hat learned as in the prior.
+hopper: &mujoco
+  omega_prime: prior
+  alpha_hat: auto
+ant: *mujoco
+humanoid: *mujoco
