@@ -176,23 +176,9 @@ def train_prior_cmd(
             eval_episodes=eval_episodes,
             progress=progress,
         )
-    elif method == "gail":
-        result = imitation_priors.train_gail(
-            task,
-            expert=expert,
-            demos=demos,
-            timesteps=timesteps,
-            seed=seed,
-            out=out,
-            hp=overrides,
-            config_file=config,
-            gen_algo=gen_algo,
-            progress=progress,
-            eval_episodes=eval_episodes,
-        )
-    elif method == "bc":
-        result = imitation_priors.train_bc(
-            task,
+    elif method in ("gail", "bc"):
+        # the two imitation learners take the same demonstrations, output and evaluation options
+        shared = dict(
             expert=expert,
             demos=demos,
             seed=seed,
@@ -202,6 +188,12 @@ def train_prior_cmd(
             progress=progress,
             eval_episodes=eval_episodes,
         )
+        if method == "gail":
+            result = imitation_priors.train_gail(
+                task, timesteps=timesteps, gen_algo=gen_algo, **shared
+            )
+        else:
+            result = imitation_priors.train_bc(task, **shared)
     else:
         raise RQError(f"unknown --method '{method}'; choose rl, gail or bc")
     _report_run(result, as_json)

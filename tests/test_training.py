@@ -525,17 +525,22 @@ def test_rq_demos_output_is_readable_and_feeds_bc(tmp_path, experts):
     np.testing.assert_array_equal(
         np.concatenate([t.acts for t in trajs]), np.concatenate([t.acts for t in direct])
     )
-    result = train_bc(
-        "cartpole",
-        demos=out,
-        hp={"n_epochs": 1},
-        out=tmp_path / "bc",
-        progress=False,
-        eval_episodes=0,
+    # ... and `rq train-prior --method bc --demos` trains on them
+    proc = subprocess.run(
+        [sys.executable, "-m", "rqcli.cli", "train-prior", "--task", "cartpole", "--method", "bc"]
+        + ["--demos", str(out), "--hp", "n_epochs=1", "--out", str(tmp_path / "bc")]
+        + ["--eval-episodes", "0", "--json"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=300,
     )
-    cfg = yaml.safe_load((result.run_dir / "config.yaml").read_text())
-    assert cfg["demos"] == str(out) and cfg["demo_stats"]["episodes"] == 3
-    _check_prior(result.model_path, "cartpole")
+    assert proc.returncode == 0, proc.stderr
+    run_dir = Path(json.loads(proc.stdout)["run_dir"])
+    cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+    assert cfg["method"] == "bc" and cfg["demos"] == str(out)
+    assert cfg["demo_stats"]["episodes"] == 3
+    _check_prior(run_dir / "model.zip", "cartpole")
     # demonstrations of another task are refused
     with pytest.raises(RQError, match="shape"):
         train_bc("mountaincar", demos=out, out=tmp_path / "bc2", progress=False, eval_episodes=0)
