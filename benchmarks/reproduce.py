@@ -9,7 +9,8 @@ appendix's step counts (Table 2/3); ``short`` divides them by 10 (and demonstrat
 fit a CPU session. Every stage is resumable (run directories under benchmarks/runs/reproduce/).
 Writes benchmarks/results/reproduce-<task>.md with the budget actually used and wall times.
 
-``--prior-rl ZIP`` / ``--prior-il ZIP`` reuse priors trained elsewhere (by default the ones
+``--tag NAME`` runs a variant (say, other ``--hp``) in its own run root and writes
+reproduce-<task>-NAME.md; variants share the priors. ``--prior-rl ZIP`` / ``--prior-il ZIP`` reuse priors trained elsewhere (by default the ones
 ``benchmarks/priors.py`` trained at the paper budget, when they exist); the report says which.
 """
 
@@ -220,15 +221,22 @@ def main() -> None:
     ap.add_argument(
         "--hp", action="append", default=[], help="key=value for every trained method (repeat)"
     )
+    ap.add_argument(
+        "--tag",
+        default="",
+        help="name a variant (e.g. other --hp): its own run root and reproduce-<task>-<tag>.md",
+    )
     args = ap.parse_args()
     task = get_task(args.task)
+    suffix = f"-{args.tag}" if args.tag else ""
     div = 1 if args.budget == "paper" else 10
     steps = PAPER_STEPS[task.name] // div
     seeds = [int(s) for s in args.seeds.split(",")]
-    root = RUNS / "reproduce" / f"{task.name}-{args.budget}"
+    root = RUNS / "reproduce" / f"{task.name}-{args.budget}{suffix}"
     times: dict[str, float] = {}
     reused = _reusable_priors(task.name, args)
-    rl_prior = reused.get("RL") or root / "prior-rl" / "model.zip"
+    own = RUNS / "reproduce" / f"{task.name}-{args.budget}"  # priors are shared by variants
+    rl_prior = reused.get("RL") or own / "prior-rl" / "model.zip"
     if not rl_prior.exists():
         t0 = time.time()
         train_prior(
@@ -242,7 +250,7 @@ def main() -> None:
         times["RL prior"] = time.time() - t0
     priors = {"RL": rl_prior}
     if not args.no_gail:
-        il_prior = reused.get("IL") or root / "prior-gail" / "model.zip"
+        il_prior = reused.get("IL") or own / "prior-gail" / "model.zip"
         if not il_prior.exists():
             t0 = time.time()
             train_gail(
@@ -281,7 +289,7 @@ def main() -> None:
         times[f"{kind} compare"] = time.time() - t0
         tables[kind] = (root / f"compare-{kind}" / "results.md").read_text()
     lines = [
-        f"# Reproduction: {task.name} ({args.budget} budget)",
+        f"# Reproduction: {task.name} ({args.budget} budget{', ' + args.tag if args.tag else ''})",
         "",
         f"Budget used: {steps} env steps for every trained method (paper: "
         f"{PAPER_STEPS[task.name]}), seeds {seeds}, {args.episodes} evaluation episodes, "
@@ -332,7 +340,7 @@ def main() -> None:
                     f"({len(walls)} run{'s' if len(walls) > 1 else ''})"
                 )
     lines.append("")
-    out = RESULTS / f"reproduce-{task.name}.md"
+    out = RESULTS / f"reproduce-{task.name}{suffix}.md"
     text = "\n".join(lines) + "\n"
     atomic_write_text(out, text.replace(str(ROOT.parent.resolve()) + "/", ""))  # repo-relative
     print(out.read_text())

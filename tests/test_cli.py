@@ -125,6 +125,14 @@ def test_plan_render_trajectories(demo_dir, tmp_path):
             ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--omega-prime", "0"],
             "must be > 0",
         ),
+        (
+            ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--omega-prime", "x"],
+            "--omega-prime must be a number or 'auto' or 'prior'",
+        ),
+        (
+            ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--alpha-hat", "x"],
+            "--alpha-hat must be a number or 'auto'",
+        ),
         (["train-prior", "--task", "nosuch"], "unknown task"),
         (["demo", "--task", "Pendulum-v1"], "no default add-on"),
     ],
