@@ -285,6 +285,7 @@ def main() -> None:
             out=root / f"compare-{kind}",
             hp=args.hp or None,
             progress=True,
+            checkpoint_every=10_000,  # a killed run continues from its last checkpoint
         )
         times[f"{kind} compare"] = time.time() - t0
         tables[kind] = (root / f"compare-{kind}" / "results.md").read_text()

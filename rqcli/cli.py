@@ -649,6 +649,10 @@ def compare_cmd(
     mcts_iterations: Annotated[int, typer.Option(help="MCTS iterations per decision.")] = 50,
     mcts_horizon: Annotated[int, typer.Option(help="MCTS horizon.")] = 6,
     mcts_episodes: Annotated[int, typer.Option(help="Episodes for mcts (costly).")] = 20,
+    checkpoint_every: Annotated[
+        int | None,
+        typer.Option(help="Checkpoint trained runs every N steps; a rerun continues from them."),
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print results.json on stdout.")] = False,
 ) -> None:
     """Prior vs residual vs the baselines of appendix F, same budget, same evaluation episodes."""
@@ -666,6 +670,7 @@ def compare_cmd(
         prior_temperature=prior_temperature,
         mcts_kwargs={"iterations": mcts_iterations, "horizon": mcts_horizon},
         mcts_episodes=mcts_episodes,
+        checkpoint_every=checkpoint_every,
     )
     if as_json:
         _print_json(compare(task, prior, addon, progress=None, **kw))

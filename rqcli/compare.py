@@ -572,6 +572,7 @@ def compare(
     mcts_episodes: int = 20,
     progress=None,
     plots: bool = True,
+    checkpoint_every: int | None = None,
 ) -> dict[str, Any]:
     """Train (where needed) and evaluate ``methods`` x ``seeds``; write the report to ``out``.
 
@@ -584,7 +585,9 @@ def compare(
     ones), ...); ``mcts_episodes``: the planner plays ``min(episodes, mcts_episodes)``.
     ``progress``: None, True (a rich bar of its own), a ``rich.progress.Progress`` (one task is
     added to it; started and stopped here if it is not running) or ``callable(done, total,
-    description)``. ``plots=False`` skips the PNGs.
+    description)``. ``plots=False`` skips the PNGs. ``checkpoint_every``: trained runs save a
+    checkpoint (model + replay buffer) every N steps, and a run interrupted after one continues
+    from it when the same comparison is run again (without: it starts over).
 
     Returns the ``results.json`` dict (plus ``"files"``: the paths written).
     """
@@ -596,6 +599,8 @@ def compare(
     from rqcli.training import check_timesteps
 
     methods = _check_methods(methods)
+    if checkpoint_every is not None and checkpoint_every < 1:
+        raise RQError(f"--checkpoint-every must be at least 1 step, got {checkpoint_every}")
     seeds = _check_seeds(seeds)
     episodes = _check_positive_int(episodes, "--episodes")
     mcts_episodes = _check_positive_int(mcts_episodes, "--mcts-episodes")
@@ -725,11 +730,14 @@ def compare(
                     task_obj,
                     prior_path,
                     addon_obj,
-                    timesteps,
-                    hp,
-                    omega_prime,
-                    alpha_hat,
-                    prior_temperature,
+                    dict(
+                        timesteps=timesteps,
+                        hp=hp,
+                        omega_prime=omega_prime,
+                        alpha_hat=alpha_hat,
+                        prior_temperature=prior_temperature,
+                        checkpoint_every=checkpoint_every,
+                    ),
                     episodes,
                     reporter,
                     out,
@@ -847,54 +855,53 @@ def _run_trained(
     task_obj,
     prior_path: Path,
     addon_obj,
-    timesteps,
-    hp,
-    omega_prime,
-    alpha_hat,
-    prior_temperature,
+    train_kw: dict,
     episodes: int,
     reporter: _Reporter,
     out: Path,
 ) -> dict:
+    """Train ``unit`` unless its model exists (same fingerprint), then evaluate it.
+
+    ``train_kw``: customize()'s timesteps, hp, omega_prime, alpha_hat, prior_temperature and
+    checkpoint_every, the same for every unit."""
     from rqcli import customize as customize_mod
+    from rqcli import training
 
     model_path = unit.dir / "model.zip"
     stamp = unit.dir / "compare_train.json"
+    old = _read_json(stamp) if stamp.exists() else None
+    same_run = _same((old or {}).get("fingerprint"), train_fp)
     if model_path.exists():
-        old = _read_json(stamp)
-        if not _same((old or {}).get("fingerprint"), train_fp):
+        if not same_run:
             raise RQError(_mismatch(unit, (old or {}).get("fingerprint") or {}, train_fp, out))
+    elif same_run and (unit.dir / "checkpoints" / "model.zip").exists():
+        # interrupted after a checkpoint: continue from it (model + replay buffer)
+        reporter.update(f"{unit.name}: resuming from its checkpoint")
+        _interruptible(
+            lambda: training.resume(unit.dir, progress=False, eval_episodes=0), unit, out
+        )
     else:
-        if unit.dir.exists():  # an interrupted run: start it over
+        if unit.dir.exists():  # an interrupted run without a checkpoint: start it over
             shutil.rmtree(unit.dir)
         unit.dir.mkdir(parents=True)
         atomic_write_json(stamp, {"fingerprint": train_fp, "started": time.time()})
-        reporter.update(
-            f"{unit.name}: training {timesteps if timesteps is not None else 'default'} steps"
-        )
-        try:
-            customize_mod.customize(
+        steps = train_kw.get("timesteps")
+        reporter.update(f"{unit.name}: training {steps if steps is not None else 'default'} steps")
+        _interruptible(
+            lambda: customize_mod.customize(
                 prior_path,
                 addon_obj.path,
                 task=task_obj,
                 method=unit.method,
-                timesteps=timesteps,
                 seed=unit.seed,
                 out=unit.dir,
                 eval_episodes=0,
                 progress=False,
-                hp=hp,
-                omega_prime=omega_prime,
-                alpha_hat=alpha_hat,
-                prior_temperature=prior_temperature,
-            )
-        except RQError as exc:
-            if str(exc).startswith("interrupted"):
-                raise RQError(
-                    f"compare interrupted while training {unit.name}; finished runs are kept in {out}: "
-                    "run the same command again to continue"
-                ) from None
-            raise
+                **train_kw,
+            ),
+            unit,
+            out,
+        )
     reporter.update(f"{unit.name}: evaluating {episodes} episodes")
     return _evaluate_unit(
         unit,
@@ -906,6 +913,18 @@ def _run_trained(
         episodes,
         extra={"run_dir": str(unit.dir), "train": _model_info(unit.dir)},
     )
+
+
+def _interruptible(train, unit: _Unit, out: Path) -> None:
+    try:
+        train()
+    except RQError as exc:
+        if str(exc).startswith("interrupted"):
+            raise RQError(
+                f"compare interrupted while training {unit.name}; finished runs are kept in {out}: "
+                "run the same command again to continue"
+            ) from None
+        raise
 
 
 def _run_mcts(

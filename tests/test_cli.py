@@ -122,6 +122,10 @@ def test_plan_render_trajectories(demo_dir, tmp_path):
         ),
         (["compare", "--task", "cartpole", "--prior", "PRIOR", "--seeds", "a,b"], "--seeds"),
         (
+            ["compare", "--task", "cartpole", "--prior", "PRIOR", "--checkpoint-every", "0"],
+            "--checkpoint-every must be at least 1",
+        ),
+        (
             ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--omega-prime", "0"],
             "must be > 0",
         ),

@@ -253,6 +253,33 @@ def test_interrupted_compare_keeps_finished_results(prior_zip, tmp_path, monkeyp
     assert result["results"]["greedy"]["per_seed"][0]["summary"]["episodes"] == 3
 
 
+def test_interrupted_training_continues_from_its_checkpoint(prior_zip, tmp_path, monkeypatch):
+    import rqcli.training as training_mod
+    from rqcli.models import load_model
+
+    out = tmp_path / "cmp"
+    kw = dict(methods=("residual",), seeds=(0,), checkpoint_every=100, plots=False)
+    _run(prior_zip, out, **kw)
+    run = out / "runs" / "residual_0"
+    ckpt = json.loads((run / "checkpoints" / "state.json").read_text())["num_timesteps"]
+    assert 0 < ckpt < 256
+    # as if killed after that checkpoint: no final model, no evaluation
+    (run / "model.zip").unlink()
+    (run / "eval.json").unlink()
+    resumed = []
+    real_resume = training_mod.resume
+    monkeypatch.setattr(customize_mod, "customize", lambda *a, **k: pytest.fail("started over"))
+    monkeypatch.setattr(
+        training_mod,
+        "resume",
+        lambda *a, **k: (resumed.append(Path(a[0])), real_resume(*a, **k))[1],
+    )
+    result = _run(prior_zip, out, **kw)
+    assert resumed == [run]
+    assert load_model(run / "model.zip").num_timesteps >= 256
+    assert result["results"]["residual"]["per_seed"][0]["summary"]["episodes"] == 3
+
+
 def test_rich_progress(prior_zip, tmp_path):
     from rich.console import Console
     from rich.progress import Progress
