@@ -333,6 +333,11 @@ def customize(
                 f"[yellow]warning:[/] the prior term dominates the add-on by {scale.ratio:.0f}x: customization "
                 "will barely move the policy; try --omega-prime auto (or smaller)"
             )
+        if scale.weak:
+            err_console.print(
+                f"[yellow]warning:[/] the add-on outweighs the prior term {1 / scale.ratio:.0f}x: the "
+                "customized policy may give up the basic task; try --omega-prime auto (or larger)"
+            )
 
     result = lib.customize(
         prior,

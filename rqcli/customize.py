@@ -16,7 +16,10 @@ training we measure on states visited by the prior:
   (prior actions mixed with 30 % uniform actions, so alternatives are seen).
 
 ``ratio = omega' * prior_gap / addon_range``. Above 10 the prior term dominates any add-on
-signal and customization will barely move the policy: we warn. ``--omega-prime auto`` picks
+signal and customization will barely move the policy: we warn. Below 0.3 the add-on outweighs
+what the prior knows of the basic task and the policy may give it up: we warn too (measured on
+parking at a tenth of the paper's budget: ratio 0.16 lost the basic task, 21.5 % success vs the
+prior's 100 %; ratio 1 kept it; benchmarks/results/reproduce-parking*.md). ``--omega-prime auto`` picks
 ``omega' = AUTO_RATIO * addon_range / prior_gap`` (capped at alpha_hat), i.e. the prior's
 preference between actions is worth ``AUTO_RATIO`` (= 1) step of the add-on's range. Measured
 (benchmarks/results/customize.md, plain SB3 PPO CartPole prior, 5e4 steps): at ratio 134, 13
@@ -45,6 +48,7 @@ from rqcli.training import RunResult, _learn, check_timesteps
 
 AUTO_RATIO = 1.0
 WARN_RATIO = 10.0
+WEAK_RATIO = 0.3
 DQN_FAMILY = {"soft-dqn", "dqn", "residual-dqn"}
 SAC_FAMILY = {"sac", "residual-sac"}
 _DROP_FROM_PRIOR = {"alpha", "ent_coef", "n_envs", "n_timesteps", "eval_freq"}
@@ -70,11 +74,18 @@ class PriorScale:
             "auto": self.auto,
             "auto_ratio": AUTO_RATIO,
             "warn_ratio": WARN_RATIO,
+            "weak_ratio": WEAK_RATIO,
         }
 
     @property
     def dominated(self) -> bool:
+        """The prior term swamps the add-on: customization will barely move the policy."""
         return self.ratio > WARN_RATIO
+
+    @property
+    def weak(self) -> bool:
+        """The add-on swamps the prior term: the basic task may be given up."""
+        return self.ratio < WEAK_RATIO
 
 
 def infer_task(prior_path: Path, addon_path: str | Path | None, task: str | None) -> Task:

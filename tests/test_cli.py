@@ -150,6 +150,18 @@ def test_bad_input_exits_2(demo_dir, args, message):
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
+def test_customize_warns_when_the_addon_outweighs_the_prior(demo_dir, tmp_path):
+    out, _ = demo_dir
+    args = ["customize", out / "prior" / "model.zip", "--addon", "rewards/cartpole_center.yaml"]
+    args += ["--timesteps", 64, "--eval-episodes", 0, "--out"]
+    weak = _rq(*args, tmp_path / "weak", "--omega-prime", "0.0001")
+    assert weak.returncode == 0, weak.stderr
+    assert "outweighs the prior term" in weak.stderr and "--omega-prime auto" in weak.stderr
+    fine = _rq(*args, tmp_path / "fine", "--omega-prime", "auto")
+    assert fine.returncode == 0, fine.stderr
+    assert "warning" not in fine.stderr
+
+
 def test_help_lists_every_command():
     proc = _rq("--help")
     for cmd in (

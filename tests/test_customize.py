@@ -24,7 +24,14 @@ from fixtures import (
 
 from rqcli.addons import load_addon
 from rqcli.algos.prior_carrier import read_embedded_prior_meta
-from rqcli.customize import AUTO_RATIO, WARN_RATIO, _prior_gap, customize, measure_prior_scale
+from rqcli.customize import (
+    AUTO_RATIO,
+    WARN_RATIO,
+    WEAK_RATIO,
+    _prior_gap,
+    customize,
+    measure_prior_scale,
+)
 from rqcli.errors import RQError
 from rqcli.models import file_hash, load_model
 from rqcli.priors import load_prior
@@ -256,6 +263,11 @@ def test_sharper_prior_has_a_larger_gap(priors):
     assert s_sharp.addon_range > 0 and not s_sharp.auto
     d = s_sharp.as_dict()
     assert d["prior_term"] == pytest.approx(s_sharp.prior_gap) and d["warn_ratio"] == WARN_RATIO
+    assert not s_sharp.weak and d["weak_ratio"] == WEAK_RATIO
+    # the other side: a flat prior at a small omega' is outweighed by the add-on
+    flat = load_prior(priors["soft_bare"], CARTPOLE, algo="dqn", temperature=100.0)
+    s_flat = measure_prior_scale(flat, CARTPOLE, addon, 0.01, 1.0, steps=300, seed=0)
+    assert s_flat.ratio < WEAK_RATIO and s_flat.weak and not s_flat.dominated
 
 
 def test_auto_omega_prime(priors):
