@@ -52,7 +52,7 @@ TARGETS = {
     # kept for the record: imitation's default GAIL reward -log(1 - D) on a goal-terminated task
     "mountaincar-gail-positive-200demos": "(GAIL reward -log(1-D): the failure that log D fixes)",
 }
-METRICS = ("abs_x", "n_neg", "right_lane_share", "no_violation")
+METRICS = ("abs_x", "n_neg", "right_lane_share", "no_violation", "z")
 
 
 def model_path(name: str):
