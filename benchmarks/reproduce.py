@@ -10,8 +10,9 @@ fit a CPU session. Every stage is resumable (run directories under benchmarks/ru
 Writes benchmarks/results/reproduce-<task>.md with the budget actually used and wall times.
 
 ``--tag NAME`` runs a variant (say, other ``--hp``) in its own run root and writes
-reproduce-<task>-NAME.md; variants share the priors. ``--prior-rl ZIP`` / ``--prior-il ZIP`` reuse priors trained elsewhere (by default the ones
-``benchmarks/priors.py`` trained at the paper budget, when they exist); the report says which.
+reproduce-<task>-NAME.md; variants share the priors. ``--prior-rl ZIP`` / ``--prior-il ZIP``
+reuse priors trained elsewhere (by default the ones ``benchmarks/priors.py`` trained at the
+paper budget, when they exist); the report says which.
 """
 
 from __future__ import annotations

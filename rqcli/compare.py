@@ -599,12 +599,10 @@ def compare(
     from rqcli.training import check_timesteps
 
     methods = _check_methods(methods)
-    if checkpoint_every is not None and checkpoint_every < 1:
-        raise RQError(f"--checkpoint-every must be at least 1 step, got {checkpoint_every}")
     seeds = _check_seeds(seeds)
     episodes = _check_positive_int(episodes, "--episodes")
     mcts_episodes = _check_positive_int(mcts_episodes, "--mcts-episodes")
-    check_timesteps(timesteps)
+    check_timesteps(timesteps, checkpoint_every)
     if timesteps is not None:
         if isinstance(timesteps, float) and timesteps.is_integer():
             timesteps = int(timesteps)  # 1e5

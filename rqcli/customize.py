@@ -222,7 +222,7 @@ def customize(
     if not prior_path.exists():
         raise RQError(f"prior not found: {prior}")
     task = task if isinstance(task, Task) else infer_task(prior_path, addon, task)
-    check_timesteps(timesteps)
+    check_timesteps(timesteps, checkpoint_every)
     addon_obj = load_addon(addon, task)
     prior_obj = load_prior(prior_path, task, temperature=prior_temperature, std=prior_std)
     discrete = prior_obj.discrete

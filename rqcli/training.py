@@ -69,9 +69,11 @@ def algo_class(algo: str):
     return classes[algo]
 
 
-def check_timesteps(timesteps: int | None) -> None:
+def check_timesteps(timesteps: int | None, checkpoint_every: int | None = None) -> None:
     if timesteps is not None and int(timesteps) <= 0:
         raise RQError(f"--timesteps must be a positive number of env steps, got {timesteps}")
+    if checkpoint_every is not None and int(checkpoint_every) < 1:
+        raise RQError(f"--checkpoint-every must be at least 1 step, got {checkpoint_every}")
 
 
 def build_callbacks(
@@ -138,7 +140,7 @@ def train_prior(
     if algo not in RL_ALGOS:
         raise RQError(f"'{algo}' is not a prior algorithm; choose one of {', '.join(RL_ALGOS)}")
     check_algo_fits(algo, task)
-    check_timesteps(timesteps)
+    check_timesteps(timesteps, checkpoint_every)
     hp_resolved = resolve_hyperparams(algo, task.name, config_file, hp)
     total = int(timesteps if timesteps is not None else hp_resolved.get("n_timesteps", 1e5))
     hp_resolved["n_timesteps"] = total

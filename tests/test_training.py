@@ -376,6 +376,7 @@ def test_resume_needs_a_checkpoint(tmp_path):
         (dict(task="cartpole", algo="sac"), "needs continuous actions"),
         (dict(task="cartpole", algo="soft-dqn", timesteps=0), "positive number"),
         (dict(task="cartpole", algo="soft-dqn", timesteps=-5), "positive number"),
+        (dict(task="cartpole", algo="soft-dqn", checkpoint_every=0), "at least 1 step"),
         (dict(task="no-such-task", algo="soft-dqn"), "unknown task"),
     ],
 )
