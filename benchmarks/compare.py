@@ -12,7 +12,7 @@ import shutil
 
 from common import RESULTS, ROOT, RUNS
 
-from rqcli.compare import compare
+from rqcli.comparison import compare
 
 PRIORS = {"cartpole": "cartpole-soft-dqn", "mountaincar": "mountaincar-sac"}
 ADDONS = {"cartpole": "cartpole_center.yaml", "mountaincar": "mountaincar_no_negative.py"}

@@ -18,7 +18,7 @@ import time
 
 from common import RESULTS, ROOT, RUNS, fmt, load_json, pct
 
-from rqcli.customize import customize
+from rqcli.customization import customize
 from rqcli.evaluation import evaluate
 from rqcli.io_utils import atomic_write_json, atomic_write_text
 from rqcli.tasks import get_task

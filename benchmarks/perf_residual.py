@@ -23,7 +23,7 @@ from rqcli.algos.soft_dqn import SoftDQN
 from rqcli.channels import make_vec_env
 from rqcli.config import algo_kwargs, resolve_hyperparams
 from rqcli.io_utils import atomic_write_text
-from rqcli.priors import load_prior
+from rqcli.serialization import load_prior
 from rqcli.tasks import get_task
 
 REWARDS = ROOT.parent / "rewards"

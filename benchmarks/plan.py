@@ -36,8 +36,8 @@ from rqcli.addons import load_addon
 from rqcli.channels import make_env
 from rqcli.evaluation import evaluate, summarize
 from rqcli.io_utils import atomic_write_json, atomic_write_text
-from rqcli.planning import plan_episodes
-from rqcli.priors import load_prior
+from rqcli.planning import PlanSettings, plan_episodes
+from rqcli.serialization import load_prior
 from rqcli.tasks import get_task
 
 SEED = 1_000_000  # the evaluation seeds of benchmarks/customize.py
@@ -58,21 +58,16 @@ def planner_settings(args) -> dict:
     }
 
 
+def search_settings(s: dict, **extra) -> PlanSettings:
+    """The planner's PlanSettings from a settings record ``s`` (other keys of ``s`` ignored)."""
+    keys = ("iterations", "horizon", "omega_prime", "alpha_hat", "epsilon", "max_steps")
+    return PlanSettings(**{**{k: s.get(k) for k in keys}, **extra})
+
+
 def pilot(task, prior, addon, s: dict, steps: int, episodes: int) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
-    rec = plan_episodes(
-        task,
-        prior,
-        addon,
-        episodes=1,
-        seed=SEED + 999,
-        iterations=s["iterations"],
-        horizon=s["horizon"],
-        omega_prime=s["omega_prime"],
-        alpha_hat=s["alpha_hat"],
-        epsilon=s["epsilon"],
-        max_steps=steps,
-    )[0]
+    settings = search_settings(s, max_steps=steps)
+    rec = plan_episodes(task, prior, addon, episodes=1, seed=SEED + 999, settings=settings)[0]
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     per_episode = min(s["max_steps"] or 500, 500)
     out = {
@@ -101,21 +96,12 @@ def diagnose(task, prior, addon, s: dict, decisions: int) -> dict:
     sim = make_env(task, addon, channel="addon", monitor=False)
     obs, _ = real.reset(seed=SEED)
     sim.reset(seed=SEED)
-    planner = ResidualMENTS(
-        prior,
-        2,
-        iterations=s["iterations"],
-        horizon=s["horizon"],
-        omega_prime=s["omega_prime"],
-        alpha_hat=s["alpha_hat"],
-        epsilon=s["epsilon"],
-        gamma=float(prior.model.gamma),
-        rng=np.random.default_rng([SEED, 0]),
-    )
+    settings = search_settings(s, gamma=float(prior.model.gamma))
+    planner = ResidualMENTS(prior, 2, settings, rng=np.random.default_rng([SEED, 0]))
     q_gap, lp_gap, differs = [], [], []
     for _ in range(decisions):
         root = planner.search(sim, obs, state=snapshot(real))
-        lp = planner._node_log_pi(root)
+        lp = planner.node_log_pi(root)
         action = int(np.argmax(planner.root_scores(root)))
         q_gap.append(abs(root.q[1] - root.q[0]))
         lp_gap.append(abs(s["omega_prime"] * (lp[1] - lp[0])))
@@ -143,7 +129,7 @@ def planner_records(
     """Per-episode planner records, resumed from / saved to ``path`` after every episode.
 
     ``s``: the settings (planner hyperparameters; a change starts the records afresh);
-    ``plan_kwargs``: further ``plan_episodes`` arguments that do not change the search."""
+    ``plan_kwargs``: further :class:`PlanSettings` fields that do not change the search."""
     state = load_json(path, None)
     if state is None or state["settings"] != s:
         state = {"settings": s, "records": {}}
@@ -151,20 +137,8 @@ def planner_records(
         if str(i) in state["records"]:
             continue
         t0, c0 = time.perf_counter(), time.process_time()
-        rec = plan_episodes(
-            task,
-            prior,
-            addon,
-            episodes=1,
-            seed=SEED + i,
-            iterations=s["iterations"],
-            horizon=s["horizon"],
-            omega_prime=s["omega_prime"],
-            alpha_hat=s["alpha_hat"],
-            epsilon=s["epsilon"],
-            max_steps=s.get("max_steps"),
-            **plan_kwargs,
-        )[0]
+        settings = search_settings(s, **plan_kwargs)
+        rec = plan_episodes(task, prior, addon, episodes=1, seed=SEED + i, settings=settings)[0]
         rec["episode_wall_s"] = time.perf_counter() - t0
         rec["episode_cpu_s"] = time.process_time() - c0
         state["records"][str(i)] = rec

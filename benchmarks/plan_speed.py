@@ -7,11 +7,12 @@ lanes, 5 Hz simulation / 1 Hz decisions) with the add-on ``rewards/highway_right
 At every measured state of one real episode, four planners search the same state with the
 same seed, iterations, horizon and hyperparameters:
 
-- ``snapshot``: :class:`ResidualMENTS` (restores node snapshots; what ``rq plan`` runs),
+- ``snapshot``: :class:`ResidualMENTS` with ``strategy="snapshot"`` (restores node snapshots;
+  what ``rq plan`` runs),
 - ``snapshot, no rollout obs``: the same with ``rollout_observations=False`` (rollout steps
   skip highway-env's Kinematics observation),
-- ``naive``: :class:`NaivePlanner` (deep-copies the root env every iteration and replays the
-  path, as highway-env's own MCTS does),
+- ``naive``: :class:`ResidualMENTS` with ``strategy="replay"`` (deep-copies the root env every
+  iteration and replays the path, as highway-env's own MCTS does),
 - ``naive, no rollout obs``: the naive planner with the same option (replay and rollout steps
   skip the observation).
 
@@ -48,20 +49,27 @@ from rqcli.addons import AddOn, load_addon
 from rqcli.channels import make_env
 from rqcli.errors import RQError
 from rqcli.io_utils import atomic_write_json, atomic_write_text
-from rqcli.planning.mcts import NaivePlanner, ResidualMENTS, SearchStats
-from rqcli.planning.simulators import snapshot, step_unobserved, unobserved_steps_problem
-from rqcli.priors import load_prior
+from rqcli.planning import (
+    PlanSettings,
+    ResidualMENTS,
+    RootParallelPlanner,
+    SearchStats,
+    snapshot,
+    step_unobserved,
+    unobserved_steps_problem,
+)
+from rqcli.serialization import load_prior
 from rqcli.tasks import get_task
 
 TASK = "highway-fast"
 ADDON = ROOT.parent / "rewards" / "highway_right_lane.yaml"
 TRAINED_PRIOR = RUNS / "priors" / "highway-fast-soft-dqn-1e5" / "model.zip"
 UNTRAINED_PRIOR = RUNS / "plan" / "untrained_highway_prior.zip"
-VARIANTS = (  # name, planner class, rollout_observations
-    ("snapshot", ResidualMENTS, True),
-    ("snapshot, no rollout obs", ResidualMENTS, False),
-    ("naive", NaivePlanner, True),
-    ("naive, no rollout obs", NaivePlanner, False),
+VARIANTS = (  # name, simulator strategy, rollout_observations
+    ("snapshot", "snapshot", True),
+    ("snapshot, no rollout obs", "snapshot", False),
+    ("naive", "replay", True),
+    ("naive, no rollout obs", "replay", False),
 )
 
 
@@ -126,7 +134,8 @@ def check_unobserved_steps(task, addon, steps: int = 12) -> dict:
         env.reset(seed=0)
         refused[ad.name] = unobserved_steps_problem(env)
         assert refused[ad.name] is not None
-        planner = ResidualMENTS(_Uniform(), 5, iterations=1, horizon=2, rollout_observations=False)
+        settings = PlanSettings(iterations=1, horizon=2, rollout_observations=False)
+        planner = ResidualMENTS(_Uniform(), 5, settings)
         try:
             planner.search(env, env.unwrapped.observation_type.observe())
             raise AssertionError("the planner should refuse rollout_observations=False here")
@@ -162,32 +171,36 @@ def measure(
     cpu = dict.fromkeys(stats, 0.0)
     parallel, par_name = None, f"root-parallel x{workers}, no rollout obs"
     if workers > 1:
-        from rqcli.planning.parallel import RootParallelPlanner
 
         def make_sim():
             env = make_env(task, addon, channel="addon", monitor=False)
             env.reset(seed=seed)
             return env
 
-        kwargs = dict(prior=prior, n_actions=5, iterations=iterations, horizon=horizon)
-        kwargs.update(gamma=gamma, rollout_observations=False)
-        parallel = RootParallelPlanner(make_sim, kwargs, workers)
+        settings = PlanSettings(
+            iterations=iterations,
+            horizon=horizon,
+            gamma=gamma,
+            rollout_observations=False,
+            workers=workers,
+        )
+        parallel = RootParallelPlanner(prior, 5, settings, make_sim)
+        parallel.reset([seed])  # decision d is seeded [seed, d]
         stats[par_name] = SearchStats()
     for d in range(decisions):
         roots = {}
         for k in range(len(VARIANTS)):  # a rotating order: load changes hit every variant alike
-            name, cls, observe = VARIANTS[(k + d) % len(VARIANTS)]
-            planner = cls(
-                prior,
-                5,
+            name, strategy, observe = VARIANTS[(k + d) % len(VARIANTS)]
+            settings = PlanSettings(
                 iterations=iterations,
                 horizon=horizon,
                 gamma=gamma,
-                rng=np.random.default_rng([seed, d]),
+                strategy=strategy,
                 rollout_observations=observe,
             )
+            planner = ResidualMENTS(prior, 5, settings, rng=np.random.default_rng([seed, d]))
             t0, c0 = time.perf_counter(), time.process_time()
-            if cls is NaivePlanner:
+            if strategy == "replay":  # deep copies of the real env, as highway-env's MCTS does
                 root = planner.search(real, obs)
             else:
                 root = planner.search(sim, obs, state=snapshot(real))
@@ -203,7 +216,7 @@ def measure(
             )
         if parallel is not None:  # a different search: timed (wall), not compared
             t0 = time.perf_counter()
-            parallel.plan(obs, snapshot(real), [seed, d])
+            parallel.plan(obs, snapshot(real))
             parallel.stats.total_time = time.perf_counter() - t0
             stats[par_name].add(parallel.stats)
             print(

@@ -23,7 +23,7 @@ import time
 
 from common import RESULTS, ROOT, RUNS, load_json
 
-from rqcli.compare import compare
+from rqcli.comparison import compare
 from rqcli.imitation_priors import train_gail
 from rqcli.io_utils import atomic_write_text
 from rqcli.tasks import get_task

@@ -51,7 +51,12 @@ class AddOn:
     expression: str | None = None
 
     def __call__(self, obs, action, next_obs, info: dict, features: dict) -> float:
-        value = self._fn(obs, action, next_obs, info, features)
+        try:
+            value = self._fn(obs, action, next_obs, info, features)
+        except RQError:
+            raise
+        except (Exception, SystemExit) as exc:  # noqa: BLE001 - user code: report, don't crash or exit
+            raise AddonError(f"add-on {self.path} raised {type(exc).__name__}: {exc}") from None
         return _check_value(value, self.path)
 
     def describe(self) -> str:
@@ -194,49 +199,3 @@ def _load_python(p: Path, task: Task | None) -> AddOn:
         ),
         _fn=fn,
     )
-
-
-def check_addon(
-    path: str | Path, task: Task | str | None = None, steps: int = 200, seed: int = 0
-) -> dict:
-    """Load an add-on and run it on a short random rollout; per-step min/mean/max of each channel."""
-    from rqcli.channels import make_env
-
-    if steps < 1:
-        raise AddonError("--steps must be at least 1")
-    addon = load_addon(path, task)
-    task_obj = get_task(task) if isinstance(task, str) else task
-    if task_obj is None:
-        if addon.task is None:
-            raise AddonError(f"add-on {addon.path} names no task; pass --task")
-        task_obj = get_task(addon.task)
-    env = make_env(task_obj, addon, channel="total", monitor=False)
-    env.action_space.seed(seed)
-    values: dict[str, list[float]] = {"addon": [], "basic": [], "total": []}
-    episodes = 0
-    env.reset(seed=seed)
-    try:
-        for _ in range(steps):
-            _, _, term, trunc, info = env.step(env.action_space.sample())
-            for k in values:
-                values[k].append(info["rq"][k])
-            if term or trunc:
-                episodes += 1
-                env.reset()
-    finally:
-        env.close()
-    stats = {
-        k: {"min": float(np.min(v)), "mean": float(np.mean(v)), "max": float(np.max(v))}
-        for k, v in values.items()
-    }
-    return {
-        "addon": addon.name,
-        "file": str(addon.path),
-        "kind": addon.kind,
-        "definition": addon.describe(),
-        "task": task_obj.name,
-        "steps": steps,
-        "episodes_finished": episodes,
-        "per_step": stats,
-        "errors": [],
-    }

@@ -18,7 +18,6 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
 from rqcli.addons import AddOn, load_addon
 from rqcli.errors import RQError
@@ -163,12 +162,3 @@ def make_vec_env(
     if seed is not None:
         venv.seed(seed)
     return venv
-
-
-def episode_stats(infos) -> list[dict]:
-    """The ``rq_episode`` summaries contained in a list of step infos (VecEnv style)."""
-    return [info["rq_episode"] for info in infos if "rq_episode" in info]
-
-
-def mean_or_nan(values) -> float:
-    return float(np.mean(values)) if len(values) else float("nan")

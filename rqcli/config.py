@@ -106,6 +106,23 @@ def _linear(initial: float):
     return schedule
 
 
+SCHEDULE_KEYS = ("learning_rate", "clip_range")
+
+
+def schedule_specs(hp: dict[str, Any]) -> dict[str, str]:
+    """The ``lin_X`` schedules of ``hp``, kept as text in the model zip (``rq_schedules``) so a
+    load rebuilds them from JSON instead of unpickling the closure SB3 saved."""
+    return {k: v for k in SCHEDULE_KEYS if isinstance(v := hp.get(k), str) and v.startswith("lin_")}
+
+
+def schedule_from_spec(spec: str):
+    """``lin_0.002`` -> progress_remaining * 0.002 (rl_zoo3's linear schedule)."""
+    try:
+        return _linear(float(str(spec)[4:]))
+    except ValueError:
+        raise RQError(f"cannot read the schedule {spec!r} (expected lin_<number>)") from None
+
+
 def parse_policy_kwargs(value: Any) -> dict:
     if value is None or isinstance(value, dict):
         return dict(value or {})
@@ -142,10 +159,8 @@ def parse_policy_kwargs(value: Any) -> dict:
 def algo_kwargs(hp: dict[str, Any], action_dim: int | None = None) -> dict[str, Any]:
     """Hyperparameters -> keyword arguments for the SB3 class (schedules, noise, policy_kwargs)."""
     kwargs = {k: v for k, v in hp.items() if k not in RUN_KEYS}
-    for key in ("learning_rate", "clip_range"):
-        v = kwargs.get(key)
-        if isinstance(v, str) and v.startswith("lin_"):
-            kwargs[key] = _linear(float(v[4:]))
+    for key, spec in schedule_specs(kwargs).items():
+        kwargs[key] = schedule_from_spec(spec)
     if "policy_kwargs" in kwargs:
         kwargs["policy_kwargs"] = parse_policy_kwargs(kwargs["policy_kwargs"])
     for key in (

@@ -1,4 +1,4 @@
-"""``rq demo``: the main job end to end, on CartPole by default (issue 7).
+"""``rq demo``: the main job end to end, on CartPole by default.
 
 1. train a soft-DQN prior on the basic reward (SAC on continuous tasks);
 2. customize it with the task's default add-on (``rewards/cartpole_center.yaml``: stay centred),
@@ -23,10 +23,10 @@ from rqcli.io_utils import atomic_write_text
 from rqcli.tasks import get_task
 
 # (prior steps, steps of each customization) per task, sized so that the CartPole demo finishes
-# in < 10 minutes on a 2-core CPU machine. The paper uses 1e5 for both on CartPole; measured here:
-# a 5e4-step customization already reaches 0.34x the prior's mean |x| (benchmarks/results/
-# compare-cartpole.md), while a soft-DQN trained 5e4 steps from scratch succeeds in only ~half the
-# episodes, so the prior keeps the paper's 1e5.
+# in < 10 minutes on a 2-core CPU machine. The paper uses 1e5 for both on CartPole; measured
+# here: a 5e4-step customization already reaches about 0.5x the prior's mean |x| (0.118 vs 0.24
+# over 3 seeds, benchmarks/results/compare-cartpole.md), while a soft-DQN trained 5e4 steps from
+# scratch succeeds in only ~half the episodes, so the prior keeps the paper's 1e5.
 DEMO_BUDGETS = {
     "cartpole": (100_000, 50_000),
     "mountaincar": (100_000, 50_000),
@@ -49,7 +49,7 @@ def run_demo(
     console=None,
     gif_steps: int = 300,
 ) -> dict[str, Any]:
-    from rqcli.compare import compare, make_progress
+    from rqcli.comparison import compare, make_progress
     from rqcli.plots import trajectory_plot
     from rqcli.render import render_episodes
     from rqcli.training import train_prior

@@ -27,11 +27,9 @@ from __future__ import annotations
 
 import csv
 import io
-import multiprocessing as mp
 import os
 import random
 import time
-import traceback
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -40,9 +38,11 @@ import gymnasium as gym
 import numpy as np
 
 from rqcli.addons import AddOn, load_addon
-from rqcli.channels import make_env
 from rqcli.errors import RQError
+from rqcli.eval_slots import EnvFactory, LocalSlot, RemoteSlot, mp_context, reset_seeded
 from rqcli.io_utils import atomic_write_json, atomic_write_text
+from rqcli.normalization import ObsNormalizer
+from rqcli.runtime import configure_torch
 from rqcli.tasks import Task, get_task
 
 __all__ = [
@@ -68,28 +68,16 @@ class Policy:
     """A model with SB3's ``predict``, called on fixed-size batches (and optional obs normalization).
 
     ``act(observations, deterministic)`` takes a list of single observations and returns the
-    list of their actions. ``obs_rms``/``clip_obs`` apply VecNormalize statistics first.
+    list of their actions. ``obs_norm`` (VecNormalize statistics) is applied first.
     """
 
-    def __init__(self, model, obs_rms=None, clip_obs: float = 10.0, source: str = ""):
+    def __init__(self, model, obs_norm: ObsNormalizer | None = None, source: str = ""):
         if not callable(getattr(model, "predict", None)):
             raise RQError(f"{type(model).__name__} has no predict(obs, deterministic=...) method")
-        self.model, self.obs_rms, self.clip_obs, self.source = (
-            model,
-            obs_rms,
-            float(clip_obs),
-            source,
-        )
+        self.model, self.obs_norm, self.source = model, obs_norm, source
 
     def _normalize(self, obs):
-        if self.obs_rms is None:
-            return obs
-        # same formula as SB3's VecNormalize.normalize_obs
-        return np.clip(
-            (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8),
-            -self.clip_obs,
-            self.clip_obs,
-        )
+        return obs if self.obs_norm is None else self.obs_norm(obs)
 
     def act(self, observations: list, deterministic: bool = True) -> list:
         actions: list = []
@@ -120,156 +108,12 @@ def as_policy(model, task: Task) -> Policy:
     if isinstance(model, Policy):
         return model
     if isinstance(model, str | os.PathLike):
-        from rqcli.models import load_model
-        from rqcli.priors import _load_vecnormalize
+        from rqcli.serialization import find_vecnormalize, load_model, read_vecnormalize
 
         path = Path(model)
         loaded = load_model(path, task)
-        obs_rms, clip = _load_vecnormalize(path)
-        return Policy(loaded, obs_rms=obs_rms, clip_obs=clip, source=str(path))
+        return Policy(loaded, obs_norm=read_vecnormalize(find_vecnormalize(path)), source=str(path))
     return Policy(model, source=type(model).__name__)
-
-
-# ---- env slots: one env, stepped here or in a worker process ---------------------------------
-class _EnvFactory:
-    """Builds the channel-wrapped eval env; picklable by task name / add-on path (spawn)."""
-
-    def __init__(self, task: Task, addon: AddOn | None, render_mode: str | None = None):
-        self.task, self.addon, self.render_mode = task, addon, render_mode
-        self.task_name = task.name
-        self.addon_path = str(addon.path) if addon is not None else None
-
-    def __getstate__(self):
-        state = dict(self.__dict__)
-        state["task"] = state["addon"] = None  # Task holds lambdas: rebuild from names
-        return state
-
-    def __call__(self) -> gym.Env:
-        task = self.task or get_task(self.task_name)
-        addon = self.addon
-        if addon is None and self.addon_path is not None:
-            addon = load_addon(self.addon_path, task)
-        return make_env(
-            task,
-            addon,
-            channel="total" if addon else "basic",
-            monitor=False,
-            render_mode=self.render_mode,
-        )
-
-
-def _reset(env: gym.Env, seed: int):
-    env.action_space.seed(seed)
-    obs, _ = env.reset(seed=seed)
-    return obs
-
-
-def _step(env: gym.Env, action):
-    obs, _, terminated, truncated, info = env.step(action)
-    done = bool(terminated or truncated)
-    return obs, done, (info.get("rq_episode") if done else None)
-
-
-class _LocalSlot:
-    def __init__(self, factory: _EnvFactory):
-        self.env = factory()
-        self._pending: Any = None
-
-    def reset_async(self, seed: int) -> None:
-        self._pending = ("reset", seed)
-
-    def step_async(self, action) -> None:
-        self._pending = ("step", action)
-
-    def wait(self):
-        cmd, arg = self._pending
-        self._pending = None
-        return _reset(self.env, arg) if cmd == "reset" else _step(self.env, arg)
-
-    def close(self) -> None:
-        self.env.close()
-
-
-def _worker(conn, factory: _EnvFactory) -> None:
-    env = None
-    try:
-        env = factory()
-        conn.send(("ok", None))
-        while True:
-            cmd, arg = conn.recv()
-            if cmd == "close":
-                break
-            result = _reset(env, arg) if cmd == "reset" else _step(env, arg)
-            conn.send(("ok", result))
-    except (EOFError, KeyboardInterrupt):
-        pass
-    except Exception as exc:  # noqa: BLE001  (sent to the parent, raised there)
-        tb = traceback.format_exc()
-        try:
-            conn.send(("error", (exc, tb)))
-        except Exception:  # noqa: BLE001  (the exception itself does not pickle)
-            conn.send(("error", (None, tb)))
-    finally:
-        if env is not None:
-            env.close()
-        conn.close()
-
-
-class _RemoteSlot:
-    def __init__(self, factory: _EnvFactory, ctx):
-        self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_worker, args=(child, factory), daemon=True)
-        self.proc.start()
-        child.close()
-        self._started = False
-
-    def _recv(self):
-        try:
-            status, payload = self.conn.recv()
-        except EOFError:
-            raise RuntimeError(
-                f"env worker process {self.proc.pid} died (exit code {self.proc.exitcode})"
-            ) from None
-        if status == "error":
-            exc, tb = payload
-            if isinstance(exc, RQError):
-                raise exc
-            raise RuntimeError(f"env worker process failed:\n{tb}")
-        return payload
-
-    def _ensure_started(self) -> None:
-        if not self._started:
-            self._recv()  # the worker's "env built" message (or its error)
-            self._started = True
-
-    def reset_async(self, seed: int) -> None:
-        self._ensure_started()
-        self.conn.send(("reset", seed))
-
-    def step_async(self, action) -> None:
-        self.conn.send(("step", action))
-
-    def wait(self):
-        return self._recv()
-
-    def close(self) -> None:
-        try:
-            if self.proc.is_alive():
-                self.conn.send(("close", None))
-        except (BrokenPipeError, OSError):
-            pass
-        self.proc.join(timeout=5)
-        if self.proc.is_alive():
-            self.proc.terminate()
-            self.proc.join(timeout=5)
-        self.conn.close()
-
-
-def _mp_context():
-    # fork: workers inherit the task and add-on objects (no re-import, no pickling); they only
-    # step envs (numpy), never torch. Elsewhere spawn, rebuilding the env from names.
-    methods = mp.get_all_start_methods()
-    return mp.get_context("fork" if "fork" in methods else "spawn")
 
 
 # ---- evaluation --------------------------------------------------------------------------
@@ -335,6 +179,7 @@ def evaluate(
     Returns ``{"summary": summarize(...), "episodes": [records ordered by seed],
     "settings": {...how it ran...}, "wall_time_s": float}``.
     """
+    configure_torch()
     task_obj, addon_obj = _resolve(task, addon)
     if isinstance(episodes, bool) or not isinstance(episodes, int | np.integer) or episodes < 1:
         raise RQError(f"--episodes must be a positive integer, got {episodes!r}")
@@ -353,13 +198,13 @@ def evaluate(
     n_envs = min(int(n_envs), episodes)
     use_workers = use_workers and n_envs > 1
 
-    factory = _EnvFactory(task_obj, addon_obj)
+    factory = EnvFactory(task_obj, addon_obj)
     start = time.perf_counter()
     slots: list = []
     try:
-        ctx = _mp_context() if use_workers else None
+        ctx = mp_context() if use_workers else None
         for _ in range(n_envs):
-            slots.append(_RemoteSlot(factory, ctx) if use_workers else _LocalSlot(factory))
+            slots.append(RemoteSlot(factory, ctx) if use_workers else LocalSlot(factory))
         with _SeededRNG(seed):
             records = _run(slots, policy, episodes, seed, deterministic, progress)
     finally:
@@ -372,7 +217,7 @@ def evaluate(
         "env_id": task_obj.env_id,
         "addon": str(addon_obj.path) if addon_obj is not None else None,
         "model": policy.source,
-        "obs_normalization": policy.obs_rms is not None,
+        "obs_normalization": policy.obs_norm is not None,
         "episodes": episodes,
         "seed": seed,
         "seeds": [seed, seed + episodes - 1],
@@ -449,7 +294,7 @@ def rollout(
     ``on_step(env, obs, info)`` is called after the reset (``info`` None) and after every step.
     Returns the episode record, or None when ``max_steps`` cut the episode short.
     """
-    obs = _reset(env, seed)
+    obs = reset_seeded(env, seed)
     if on_step is not None:
         on_step(env, obs, None)
     steps = 0

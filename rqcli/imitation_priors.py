@@ -34,10 +34,10 @@ import gymnasium as gym
 import numpy as np
 
 from rqcli.channels import make_vec_env
-from rqcli.config import algo_kwargs, resolve_hyperparams, yaml_safe
+from rqcli.config import algo_kwargs, resolve_hyperparams, schedule_specs, yaml_safe
 from rqcli.errors import RQError
-from rqcli.models import detect_algo, load_model, read_zip_data
 from rqcli.runs import new_run_dir, save_model_atomic, write_metrics, write_run_files
+from rqcli.serialization import detect_algo, load_model, read_zip_data
 from rqcli.tasks import Task, get_task
 from rqcli.training import RunResult, algo_class, check_timesteps, final_evaluation
 
@@ -219,6 +219,7 @@ def train_gail(
         device="cpu",
         **algo_kwargs(gen_hp, action_dim),
     )
+    gen.rq_schedules = schedule_specs(gen_hp)  # rebuilt from text on load
     reward_net = BasicRewardNet(
         venv.observation_space, venv.action_space, normalize_input_layer=RunningNorm
     )

@@ -5,7 +5,6 @@ then ``os.replace`` moves it over the destination in one step. On an error the t
 file is removed and the destination is left as it was.
 
 - ``atomic_write_text(path, text)`` / ``atomic_write_json(path, obj)`` for text,
-  ``atomic_write_bytes(path, data)`` for bytes;
 - ``atomic_output(path)`` (a context manager yielding a temporary path with the same suffix)
   for writers that want a file name, e.g. ``imageio`` or ``Figure.savefig``.
 """
@@ -23,7 +22,6 @@ from typing import Any
 
 __all__ = [
     "atomic_output",
-    "atomic_write_bytes",
     "atomic_write_json",
     "atomic_write_text",
     "json_ready",
@@ -67,17 +65,6 @@ def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> P
     with atomic_output(path) as tmp:
         with open(tmp, "w", encoding=encoding, newline="") as f:
             f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-    return path
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temp file in the same directory, fsync, replace)."""
-    path = Path(path)
-    with atomic_output(path) as tmp:
-        with open(tmp, "wb") as f:
-            f.write(data)
             f.flush()
             os.fsync(f.fileno())
     return path

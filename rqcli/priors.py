@@ -1,35 +1,38 @@
 """Prior log-probabilities: a frozen, batched, no-grad ``log pi(a|s)`` of a loaded zip.
 
-One interface for every kind of prior (method.md, "Where log pi comes from"):
+One interface for every kind of prior (docs/method.md, "Where log pi comes from"):
 
 - ``soft-dqn``: ``log pi = log_softmax(Q / alpha)``, alpha stored in the zip;
 - plain ``dqn``: the same Boltzmann form at a user-chosen ``temperature`` (required);
 - ``ppo`` / ``a2c`` (and BC / GAIL priors saved as those): the policy's own distribution;
 - ``sac``: the tanh-squashed Gaussian; arbitrary actions go through the inverse tanh,
   clipped just inside the bounds, so +-1 gives finite values;
+- ``qrdqn`` (sb3-contrib): the Boltzmann form on the mean of its quantiles, at ``temperature``;
+- ``tqc`` (sb3-contrib): a tanh-squashed Gaussian actor, as SAC;
 - ``td3`` / ``ddpg``: only with an explicit ``std``: N(mu(s), std^2) in normalized units.
 
 Observations are tensors or arrays shaped like the observation space with a batch axis.
 Continuous actions are in SB3's normalized units ([-1, 1], what off-policy algorithms store
 in their replay buffer); priors that act in env units (PPO/A2C Gaussians) are converted.
-VecNormalize statistics saved next to the zip (``vecnormalize.pkl``) are applied.
+VecNormalize statistics (an :class:`~rqcli.normalization.ObsNormalizer`) are applied first.
+Loading a prior from a zip is :func:`rqcli.serialization.load_prior`.
 """
 
 from __future__ import annotations
 
-import io
 import math
-import pickle
 from dataclasses import dataclass
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch as th
 
 from rqcli.errors import RQError
+from rqcli.normalization import ObsNormalizer
 
 LOG_PROB_EPS = 1e-6
+BOLTZMANN = ("soft-dqn", "dqn", "qrdqn")  # log pi = log_softmax(Q / temperature)
+SQUASHED = ("sac", "residual-sac", "tqc")  # tanh-squashed Gaussian actors
 
 
 @dataclass
@@ -49,6 +52,14 @@ class GaussianParams:
         )
 
 
+def _positive_finite(value) -> bool:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return False
+    return math.isfinite(v) and v > 0
+
+
 def _normal_log_density(x: th.Tensor, loc: th.Tensor, scale: th.Tensor) -> th.Tensor:
     return -0.5 * ((x - loc) / scale).pow(2) - th.log(scale) - 0.5 * math.log(2 * math.pi)
 
@@ -62,36 +73,40 @@ class PriorPolicy:
         algo: str,
         temperature: float | None = None,
         std: float | None = None,
-        obs_rms=None,
-        clip_obs: float = 10.0,
+        obs_norm: ObsNormalizer | None = None,
         source: str = "",
     ):
         self.model, self.algo, self.source = model, algo, source
         self.action_space = model.action_space
         self.observation_space = model.observation_space
         self.discrete = isinstance(self.action_space, gym.spaces.Discrete)
-        self.obs_rms, self.clip_obs = obs_rms, clip_obs
+        self.obs_norm = obs_norm
         self.device = model.device
         model.policy.set_training_mode(False)
         for p in model.policy.parameters():
             p.requires_grad_(False)
-        if algo in ("soft-dqn", "dqn"):
-            alpha = getattr(model, "alpha", None) if algo == "soft-dqn" else None
-            self.temperature = float(
-                temperature if temperature is not None else (alpha if alpha is not None else -1)
-            )
-            if self.temperature <= 0:
+        if algo in BOLTZMANN:
+            if temperature is not None and not _positive_finite(temperature):
                 raise RQError(
-                    "a plain DQN prior has no policy distribution; give --prior-temperature T "
-                    "(log pi = log_softmax(Q / T)); the soft-DQN priors of `rq train-prior` store theirs"
+                    f"--prior-temperature must be a finite number > 0, got {temperature!r}"
                 )
+            alpha = getattr(model, "alpha", None) if algo == "soft-dqn" else None
+            if temperature is None and alpha is None:
+                raise RQError(
+                    f"a plain {algo.upper()} prior has no policy distribution; give "
+                    "--prior-temperature T (log pi = log_softmax(Q / T)); the soft-DQN priors of "
+                    "`rq train-prior` store theirs"
+                )
+            self.temperature = float(temperature if temperature is not None else alpha)
         elif algo in ("td3", "ddpg"):
-            if std is None or std <= 0:
+            if std is None:
                 raise RQError(
                     f"a {algo.upper()} prior is deterministic and has no log pi; give --prior-std S to use "
                     "a Gaussian N(mu(s), S^2) around its action (in [-1, 1] action units)"
                 )
-        elif algo not in ("ppo", "a2c", "sac", "residual-sac"):
+            if not _positive_finite(std):
+                raise RQError(f"--prior-std must be a finite number > 0, got {std!r}")
+        elif algo not in ("ppo", "a2c", *SQUASHED):
             raise RQError(f"cannot get log-probabilities from a '{algo}' model")
         self.std = std
         if not self.discrete:
@@ -108,21 +123,22 @@ class PriorPolicy:
             t = th.as_tensor(arr, device=self.device)
         if t.dtype != th.float32:
             t = t.float()
-        if self.obs_rms is not None:
-            mean = th.as_tensor(self.obs_rms.mean, dtype=th.float32, device=self.device)
-            var = th.as_tensor(self.obs_rms.var, dtype=th.float32, device=self.device)
-            t = th.clamp((t - mean) / th.sqrt(var + 1e-8), -self.clip_obs, self.clip_obs)
-        return t
+        return self.obs_norm.torch(t) if self.obs_norm is not None else t
 
     # ---- discrete ------------------------------------------------------------------------
+    def _q_values(self, t: th.Tensor) -> th.Tensor:
+        if self.algo == "qrdqn":  # (B, n_quantiles, n_actions) -> the mean over quantiles
+            return self.model.policy.quantile_net(t).mean(dim=1)
+        return self.model.q_net(t)
+
     @th.no_grad()
     def log_prob_all(self, obs) -> th.Tensor:
         """(B, n_actions) log pi(.|s) for a discrete action space."""
         if not self.discrete:
             raise RQError("log_prob_all needs a discrete action space")
         t = self._obs(obs)
-        if self.algo in ("soft-dqn", "dqn"):
-            q = self.model.q_net(t)
+        if self.algo in BOLTZMANN:
+            q = self._q_values(t)
             # log pi = log_softmax(Q / alpha)
             return th.log_softmax(q / self.temperature, dim=1)
         dist = self.model.policy.get_distribution(t)
@@ -155,7 +171,7 @@ class PriorPolicy:
         """The prior's Gaussian over actions at ``obs`` (no grad): the network part of log pi."""
         t = self._obs(obs)
         with th.no_grad():
-            if self.algo in ("sac", "residual-sac"):
+            if self.algo in SQUASHED:
                 actor = self.model.policy.actor
                 mean, log_std, kwargs = actor.get_action_dist_params(t)
                 normal = actor.action_dist.proba_distribution(mean, log_std, **kwargs).distribution
@@ -193,24 +209,20 @@ class PriorPolicy:
     def predict(self, obs, deterministic: bool = True):
         """The prior's own action (on normalized observations when it has VecNormalize stats)."""
         obs = np.asarray(obs, dtype=np.float32)
-        if self.obs_rms is not None:
-            obs = np.clip(
-                (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8),
-                -self.clip_obs,
-                self.clip_obs,
-            )
-            obs = obs.astype(np.float32)
+        if self.obs_norm is not None:
+            obs = self.obs_norm(obs)
         return self.model.predict(obs, deterministic=deterministic)
 
     def entropy_temperature(self) -> float | None:
         """The prior's own max-entropy temperature alpha (soft-DQN ``alpha``, SAC ``ent_coef``,
         learned or fixed), or None when it was not trained with one (PPO, A2C, TD3, DQN).
 
-        Residual Q-learning's omega' = omega * alpha (method.md), so with omega = 1 this is the
-        omega' that weighs the prior's log pi as much as the prior weighed its basic reward."""
+        Residual Q-learning's omega' = omega * alpha (docs/method.md, "The max-entropy
+        assumption and omega'"), so with omega = 1 this is the omega' that weighs the prior's
+        log pi as much as the prior weighed its basic reward."""
         if self.algo == "soft-dqn":
             return float(self.temperature)
-        if self.algo in ("sac", "residual-sac"):
+        if self.algo in SQUASHED:
             log_coef = getattr(self.model, "log_ent_coef", None)
             if log_coef is not None:
                 return float(th.exp(log_coef.detach()).reshape(-1)[0])
@@ -221,82 +233,7 @@ class PriorPolicy:
 
     def describe(self) -> str:
         extra = (
-            f", temperature {self.temperature}"
-            if self.discrete and self.algo in ("soft-dqn", "dqn")
-            else ""
+            f", temperature {self.temperature}" if self.discrete and self.algo in BOLTZMANN else ""
         )
         extra += f", std {self.std}" if self.std else ""
         return f"{self.algo} prior{extra} ({self.source})"
-
-
-def _load_vecnormalize(path: Path):
-    candidate = path.parent / "vecnormalize.pkl"
-    if not candidate.exists():
-        return None, 10.0
-    with candidate.open("rb") as f:
-        vn = pickle.load(f)
-    return getattr(vn, "obs_rms", None) if getattr(vn, "norm_obs", True) else None, float(
-        getattr(vn, "clip_obs", 10.0)
-    )
-
-
-def load_prior(
-    path: str | Path,
-    task=None,
-    temperature: float | None = None,
-    std: float | None = None,
-    algo: str | None = None,
-) -> PriorPolicy:
-    """A zip on disk -> PriorPolicy (space-checked against ``task`` when given)."""
-    from rqcli.models import load_model
-
-    path = Path(path)
-    model = load_model(path, task=task, algo=algo)
-    obs_rms, clip = _load_vecnormalize(path)
-    return PriorPolicy(
-        model,
-        model.rq_loaded_algo,
-        temperature=temperature,
-        std=std,
-        obs_rms=obs_rms,
-        clip_obs=clip,
-        source=str(path),
-    )
-
-
-def prior_from_bytes(
-    blob: bytes,
-    algo: str,
-    temperature=None,
-    std=None,
-    obs_space=None,
-    act_space=None,
-    device: str = "cpu",
-    obs_norm: dict | None = None,
-) -> PriorPolicy:
-    """Re-create a prior stored inside a customized zip (``obs_norm``: its VecNormalize stats)."""
-    from rqcli.models import algo_classes
-
-    custom = (
-        {"observation_space": obs_space, "action_space": act_space}
-        if obs_space is not None
-        else None
-    )
-    model = algo_classes()[algo].load(io.BytesIO(blob), device=device, custom_objects=custom)
-    obs_rms, clip = None, 10.0
-    if obs_norm:
-        from types import SimpleNamespace
-
-        obs_rms = SimpleNamespace(
-            mean=np.asarray(obs_norm["mean"]), var=np.asarray(obs_norm["var"])
-        )
-        clip = float(obs_norm.get("clip_obs", 10.0))
-    return PriorPolicy(
-        model,
-        algo,
-        temperature=temperature,
-        std=std,
-        obs_rms=obs_rms,
-        clip_obs=clip,
-        source="embedded",
-    )

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import platform
 import shlex
 import sys
@@ -24,7 +23,8 @@ from typing import Any
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
-from rqcli.io_utils import atomic_write_bytes, atomic_write_json, atomic_write_text
+from rqcli.io_utils import atomic_write_json, atomic_write_text
+from rqcli.progress import progress_bar
 
 PACKAGES = (
     "rqcli",
@@ -158,27 +158,7 @@ class RichProgress(BaseCallback):
         self._progress = None
 
     def _on_training_start(self) -> None:
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
-        self._progress = Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("steps"),
-            TextColumn("{task.fields[episodes]} ep"),
-            TextColumn("{task.fields[ret]}"),
-            TimeElapsedColumn(),
-            TextColumn("ETA"),
-            TimeRemainingColumn(),
-            transient=False,
-        )
+        self._progress = progress_bar("steps", "{task.fields[episodes]} ep", "{task.fields[ret]}")
         self._progress.start()
         self._task = self._progress.add_task(
             self.description,
@@ -259,8 +239,6 @@ __all__ = [
     "ChannelLogger",
     "Checkpointer",
     "RichProgress",
-    "atomic_write_bytes",
-    "json",
     "new_run_dir",
     "read_config",
     "read_curve",

@@ -2,7 +2,7 @@
 
 numpy only. A finite MDP is a transition tensor ``P`` of shape (S, A, S) with
 ``P[s, a, s'] = p(s' | s, a)`` and rewards of shape (S, A). This module is the exactness check
-of the whole framework (method.md, "Sanity facts"): iterating the residual backup to
+of the whole framework (docs/method.md, "Sanity facts"): iterating the residual backup to
 convergence gives exactly the policy that soft value iteration gives on ``omega * r + r_R``
 when the prior is the soft-optimal policy of r at temperature alpha and omega' = omega * alpha.
 """
@@ -155,10 +155,10 @@ def greedy_customized_policy(
     tol: float = 1e-12,
     max_iter: int = DEFAULT_MAX_ITER,
 ) -> np.ndarray:
-    """The greedy baseline of appendix F.1 (method.md, "Greedy"): not the optimum of omega r + r_R.
+    """The greedy baseline of appendix F.1: not the optimum of omega r + r_R.
 
-    Soft Q of r_R alone at ``alpha_hat``, combined with the prior as
-    ``pi_greedy ∝ exp((Q_tilde_R + lam * log pi) / (alpha_hat + lam))``.
+    docs/method.md, "Greedy (F.1)". Soft Q of r_R alone at ``alpha_hat``, combined with the
+    prior as ``pi_greedy ∝ exp((Q_tilde_R + lam * log pi) / (alpha_hat + lam))``.
     """
     q_tilde, _, _ = soft_value_iteration(P, r_R, gamma, alpha_hat, tol=tol, max_iter=max_iter)
     S, A = q_tilde.shape

@@ -15,7 +15,7 @@ from typing import Any
 import gymnasium as gym
 
 from rqcli.channels import make_vec_env
-from rqcli.config import algo_kwargs, resolve_hyperparams, yaml_safe
+from rqcli.config import algo_kwargs, resolve_hyperparams, schedule_specs, yaml_safe
 from rqcli.errors import RQError
 from rqcli.runs import (
     ChannelLogger,
@@ -29,12 +29,12 @@ from rqcli.runs import (
     write_metrics,
     write_run_files,
 )
+from rqcli.runtime import configure_torch
 from rqcli.tasks import Task, get_task
 
 RL_ALGOS = ("soft-dqn", "dqn", "ppo", "a2c", "sac", "td3")
 DISCRETE_ONLY = {"soft-dqn", "dqn"}
 CONTINUOUS_ONLY = {"sac", "td3"}
-OFF_POLICY = {"soft-dqn", "dqn", "sac", "td3", "residual-dqn", "residual-sac"}
 
 
 @dataclass
@@ -59,9 +59,8 @@ def check_algo_fits(algo: str, task: Task) -> None:
 
 
 def algo_class(algo: str):
-    from rqcli.models import algo_classes
+    from rqcli.algos import ALGOS as classes
 
-    classes = algo_classes()
     if algo not in classes:
         raise RQError(
             f"unknown algorithm '{algo}'; choose one of {', '.join(RL_ALGOS)} (or --method gail/bc)"
@@ -135,6 +134,7 @@ def train_prior(
     command: list[str] | None = None,
 ) -> RunResult:
     """Train an RL prior on the basic reward; returns the run directory and final metrics."""
+    configure_torch()
     task = get_task(task) if isinstance(task, str) else task
     cls = algo_class(algo)
     if algo not in RL_ALGOS:
@@ -186,6 +186,7 @@ def train_prior(
     model.rq_hyperparams = (
         {"eval_freq": hp_resolved["eval_freq"]} if "eval_freq" in hp_resolved else {}
     )
+    model.rq_schedules = schedule_specs(hp_resolved)
     return _learn(
         model,
         run_dir,
@@ -239,6 +240,9 @@ def _learn(
         eval_freq=eval_freq,
         eval_episodes=5,
     )
+    freq = getattr(model, "train_freq", None)
+    if freq is not None and hasattr(freq, "unit"):  # JSON copy: the zip's pickled one is never read
+        model.rq_train_freq = [int(freq.frequency), str(freq.unit.value)]
     start = time.time()
     remaining = total - (0 if reset else model.num_timesteps)
     try:
@@ -311,10 +315,11 @@ def resume(
         seed=int(config["seed"]),
         subprocess=task.family == "highway",
     )
-    from rqcli.models import algo_classes
+    from rqcli.serialization import load_model
 
-    cls = algo_classes()[algo]
-    model = cls.load(ckpt / "model.zip", env=env, device="cpu", tensorboard_log=str(run_dir / "tb"))
+    model = load_model(
+        ckpt / "model.zip", task, algo=algo, env=env, tensorboard_log=str(run_dir / "tb")
+    )
     if (ckpt / "replay_buffer.pkl").exists() and hasattr(model, "load_replay_buffer"):
         model.load_replay_buffer(ckpt / "replay_buffer.pkl")
     curve = read_curve(ckpt / "learning_curve.csv")

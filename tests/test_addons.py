@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from rqcli.addons import AddonError, check_addon, load_addon
+from rqcli.addon_check import check_addon
+from rqcli.addons import AddonError, load_addon
 from rqcli.channels import make_env
 from rqcli.tasks import TASKS
 from rqcli.tasks.base import REWARDS_DIR
@@ -127,6 +128,28 @@ def test_check_addon_reports_stats():
     s = result["per_step"]["addon"]
     assert s["min"] <= s["mean"] <= s["max"] <= 0.0
     assert result["steps"] == 100 and result["episodes_finished"] >= 1
+    assert result["errors"] == [] and result["warnings"] == []
+
+
+def test_check_addon_reports_a_failing_step_and_a_constant_addon(tmp_path):
+    # raises only once the cart has moved right: the error names the step, not step 0
+    moody = tmp_path / "moody.py"
+    moody.write_text(
+        "TASK = 'cartpole'\n"
+        "def addon_reward(obs, action, next_obs, info):\n"
+        "    if abs(next_obs[0]) > 0.05:\n"
+        "        raise ZeroDivisionError('boom')\n"
+        "    return 0.0\n"
+    )
+    result = check_addon(moody, "cartpole", steps=200)
+    assert len(result["errors"]) == 1
+    assert "ZeroDivisionError: boom" in result["errors"][0] and "moody.py" in result["errors"][0]
+    step = int(result["errors"][0].split(":")[0].removeprefix("step "))
+    assert 0 < step == result["steps"] < 200
+    const = tmp_path / "const.yaml"
+    const.write_text("task: cartpole\nexpression: 0 * x\n")
+    result = check_addon(const, "cartpole", steps=50)
+    assert result["errors"] == [] and "constant" in result["warnings"][0]
 
 
 def test_cli_envs_and_addon_check_and_errors(tmp_path):

@@ -24,11 +24,8 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
-from rqcli.algos.prior_carrier import embedded_prior_bytes, read_embedded_prior_meta
-from rqcli.algos.residual_dqn import ResidualSoftDQN
-from rqcli.algos.residual_sac import HookedSAC, ResidualSAC
-from rqcli.baselines import (
-    BASELINE_CLASSES,
+from rqcli.algos import (
+    ALGOS,
     GreedyDQN,
     GreedySAC,
     KLRewardDQN,
@@ -36,9 +33,12 @@ from rqcli.baselines import (
     LikelihoodRewardDQN,
     LikelihoodRewardSAC,
 )
+from rqcli.algos.hooked_sac import HookedSAC
+from rqcli.algos.prior_carrier import read_embedded_prior
+from rqcli.algos.residual_dqn import ResidualSoftDQN
+from rqcli.algos.residual_sac import ResidualSAC
 from rqcli.errors import RQError
-from rqcli.models import file_hash, load_model
-from rqcli.priors import load_prior
+from rqcli.serialization import file_hash, load_model, load_prior
 from rqcli.tasks import get_task
 
 CARTPOLE = get_task("cartpole")
@@ -581,7 +581,7 @@ def test_greedy_sac_actor_objective(sac_prior):
 
 
 # ---- save / load: predictions and the embedded prior ------------------------------------------------
-SAVE_CASES = ["residual-dqn", "residual-sac", *BASELINE_CLASSES]
+SAVE_CASES = [n for n in ALGOS if n.startswith(("residual-", "greedy-", "kl-", "likelihood-"))]
 
 
 @pytest.mark.parametrize("name", SAVE_CASES)
@@ -591,7 +591,7 @@ def test_save_load_keeps_predictions_and_embedded_prior(
     discrete = name.endswith("-dqn")
     prior, prior_path = (dqn_prior, dqn_prior_path) if discrete else (sac_prior, sac_prior_path)
     task = CARTPOLE if discrete else MOUNTAINCAR
-    cls = {"residual-dqn": ResidualSoftDQN, "residual-sac": ResidualSAC, **BASELINE_CLASSES}[name]
+    cls = ALGOS[name]
     model = cls(
         "MlpPolicy",
         task.make(),
@@ -614,8 +614,8 @@ def test_save_load_keeps_predictions_and_embedded_prior(
     # the embedded prior is the prior file, byte for byte
     assert loaded.prior is not None and loaded.prior.algo == prior.algo
     assert loaded.prior_hash == file_hash(prior_path)
-    assert read_embedded_prior_meta(path)["sha256"] == file_hash(prior_path)
-    assert embedded_prior_bytes(path) == prior_path.read_bytes()
+    assert read_embedded_prior(path)[1]["sha256"] == file_hash(prior_path)
+    assert read_embedded_prior(path)[0] == prior_path.read_bytes()
     if discrete:
         assert loaded.alpha_hat == pytest.approx(0.45)
         assert loaded.prior.temperature == pytest.approx(prior.temperature)
@@ -654,7 +654,7 @@ def test_embedded_prior_keeps_vecnormalize_statistics(tmp_path):
     prior_path = save(prior_model, tmp_path / "prior" / "model.zip")
     venv.save(str(tmp_path / "prior" / "vecnormalize.pkl"))
     prior = load_prior(prior_path, CARTPOLE)
-    assert prior.obs_rms is not None
+    assert prior.obs_norm is not None
     model = residual_dqn(prior)
     model.save(tmp_path / "model.zip")
     loaded = load_model(tmp_path / "model.zip", CARTPOLE)

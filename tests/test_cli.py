@@ -114,7 +114,7 @@ def test_plan_render_trajectories(demo_dir, tmp_path):
     [
         (["plan", "--task", "mountaincar", "--prior", "PRIOR"], "needs discrete actions"),
         (["plan", "--task", "cartpole", "--prior", "PRIOR", "--iterations", "0"], "at least 1"),
-        (["eval", "PRIOR", "--episodes", "0"], "at least 1"),
+        (["eval", "PRIOR", "--episodes", "0"], "--episodes must be a positive integer"),
         (["eval", "missing.zip"], "not found"),
         (
             ["compare", "--task", "cartpole", "--prior", "PRIOR", "--methods", "prior,magic"],
@@ -127,7 +127,22 @@ def test_plan_render_trajectories(demo_dir, tmp_path):
         ),
         (
             ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--omega-prime", "0"],
-            "must be > 0",
+            "--omega-prime must be a finite number > 0",
+        ),
+        (
+            [
+                "customize",
+                "PRIOR",
+                "--addon",
+                "rewards/cartpole_center.yaml",
+                "--omega-prime",
+                "nan",
+            ],
+            "--omega-prime must be a finite number > 0",
+        ),
+        (
+            ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--alpha-hat", "inf"],
+            "--alpha-hat must be a finite number > 0",
         ),
         (
             ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--omega-prime", "x"],
@@ -156,7 +171,10 @@ def test_customize_warns_when_the_addon_outweighs_the_prior(demo_dir, tmp_path):
     args += ["--timesteps", 64, "--eval-episodes", 0, "--out"]
     weak = _rq(*args, tmp_path / "weak", "--omega-prime", "0.0001")
     assert weak.returncode == 0, weak.stderr
-    assert "outweighs the prior term" in weak.stderr and "--omega-prime auto" in weak.stderr
+    warning = [line for line in weak.stderr.splitlines() if line.startswith("warning:")]
+    assert len(warning) == 1, weak.stderr
+    assert "x the prior term: the policy may give up the task" in warning[0]
+    assert "try --omega-prime auto (or larger)" in warning[0]
     fine = _rq(*args, tmp_path / "fine", "--omega-prime", "auto")
     assert fine.returncode == 0, fine.stderr
     assert "warning" not in fine.stderr
@@ -164,7 +182,7 @@ def test_customize_warns_when_the_addon_outweighs_the_prior(demo_dir, tmp_path):
 
 def test_help_lists_every_command():
     proc = _rq("--help")
-    for cmd in (
+    listed = (
         "envs",
         "addon",
         "train-prior",
@@ -176,6 +194,12 @@ def test_help_lists_every_command():
         "render",
         "trajectories",
         "demo",
-    ):
+    )
+    for cmd in listed:
         assert cmd in proc.stdout
-    assert Path("README.md").exists()
+    # and the README's command table documents each of them, with an example
+    readme = Path(__file__).resolve().parents[1].joinpath("README.md").read_text()
+    rows = [line for line in readme.splitlines() if line.startswith("| `rq ")]
+    documented = {line.split("`")[1].split()[1] for line in rows}
+    assert documented == set(listed)
+    assert all(line.count("`") >= 4 for line in rows)  # the command and an example

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import rqcli.customize as customize_mod
+import rqcli.customization as customize_mod
 import rqcli.evaluation as evaluation_mod
-import rqcli.planning.mcts as mcts_mod
-from rqcli.compare import (
+import rqcli.planning as planning_mod
+from rqcli.comparison import (
     EVAL_SEED,
     METHOD_LABELS,
     METHODS,
@@ -175,7 +175,7 @@ def test_rerun_skips_finished_work(full, tmp_path, monkeypatch):
 
     monkeypatch.setattr(customize_mod, "customize", boom)
     monkeypatch.setattr(evaluation_mod, "evaluate", boom)
-    monkeypatch.setattr(mcts_mod, "plan_episodes", boom)
+    monkeypatch.setattr(planning_mod, "plan_episodes", boom)
     calls = []
     again = _run(full[1]["settings"]["prior"], out, progress=lambda *c: calls.append(c))
     for m in METHODS:
@@ -255,7 +255,7 @@ def test_interrupted_compare_keeps_finished_results(prior_zip, tmp_path, monkeyp
 
 def test_interrupted_training_continues_from_its_checkpoint(prior_zip, tmp_path, monkeypatch):
     import rqcli.training as training_mod
-    from rqcli.models import load_model
+    from rqcli.serialization import load_model
 
     out = tmp_path / "cmp"
     kw = dict(methods=("residual",), seeds=(0,), checkpoint_every=100, plots=False)
@@ -314,6 +314,40 @@ def test_bad_input(prior_zip, tmp_path, monkeypatch):
     with pytest.raises(RQError, match="prior-temperature"):
         _run(tmp_path / "dqn.zip", out)
     assert not out.exists()
+
+
+def test_mcts_omega_prime_prior(prior_zip, tmp_path, monkeypatch):
+    """``--omega-prime prior`` with mcts: the soft-DQN prior's alpha; a PPO prior: an RQError."""
+    from fixtures import onpolicy_model, save
+
+    from rqcli.serialization import load_prior
+
+    seen = []
+    real = planning_mod.plan_episodes
+
+    def spy(*a, settings=None, **k):
+        seen.append(settings)
+        return real(*a, settings=settings, **k)
+
+    monkeypatch.setattr(planning_mod, "plan_episodes", spy)
+    tiny = dict(
+        methods=("mcts",),
+        omega_prime="prior",
+        episodes=1,
+        mcts_episodes=1,
+        mcts_kwargs={"iterations": 2, "horizon": 1, "max_steps": 3, "naive": True},
+        plots=False,
+    )
+    result = _run(prior_zip, tmp_path / "cmp", **tiny)
+    alpha = load_prior(prior_zip).entropy_temperature()
+    assert result["settings"]["mcts"]["omega_prime"] == pytest.approx(alpha)
+    assert seen[0].omega_prime == pytest.approx(alpha) and seen[0].strategy == "replay"
+    assert result["results"]["mcts"]["per_seed"][0]["summary"]["episodes"] == 1
+
+    ppo = save(onpolicy_model("ppo"), tmp_path / "ppo.zip")
+    with pytest.raises(RQError, match="omega-prime prior needs a prior"):
+        _run(ppo, tmp_path / "never", **tiny)
+    assert not (tmp_path / "never").exists()
 
 
 def test_aggregate_and_iqm():

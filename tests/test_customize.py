@@ -23,18 +23,17 @@ from fixtures import (
 )
 
 from rqcli.addons import load_addon
-from rqcli.algos.prior_carrier import read_embedded_prior_meta
-from rqcli.customize import (
+from rqcli.algos.prior_carrier import read_embedded_prior
+from rqcli.customization import customize
+from rqcli.errors import RQError
+from rqcli.omega import (
     AUTO_RATIO,
     WARN_RATIO,
     WEAK_RATIO,
     _prior_gap,
-    customize,
     measure_prior_scale,
 )
-from rqcli.errors import RQError
-from rqcli.models import file_hash, load_model
-from rqcli.priors import load_prior
+from rqcli.serialization import file_hash, load_model, load_prior
 from rqcli.tasks import get_task
 from rqcli.training import train_prior
 
@@ -98,6 +97,7 @@ def test_customize_soft_dqn_cartpole_prior(tmp_path, priors):
         hp=DQN_HP,
         on_scale=scales.append,
         command=["rq", "customize"],
+        checkpoint_every=200,
     )
     model = load_model(result.model_path, CARTPOLE)
     assert type(model).__name__ == "ResidualSoftDQN" and model.rq_loaded_algo == "residual-dqn"
@@ -105,7 +105,7 @@ def test_customize_soft_dqn_cartpole_prior(tmp_path, priors):
     # the prior travels inside the zip
     assert model.prior is not None and model.prior.algo == "soft-dqn"
     assert model.prior_hash == file_hash(priors["soft"])
-    assert read_embedded_prior_meta(result.model_path)["sha256"] == file_hash(priors["soft"])
+    assert read_embedded_prior(result.model_path)[1]["sha256"] == file_hash(priors["soft"])
     original = load_prior(priors["soft"], CARTPOLE)
     obs = cartpole_obs(32)
     th.testing.assert_close(model.prior.log_prob_all(obs), original.log_prob_all(obs))
@@ -133,8 +133,19 @@ def test_customize_soft_dqn_cartpole_prior(tmp_path, priors):
     # the residual learned from the add-on channel: the training curve records add-on returns
     curve = (result.run_dir / "learning_curve.csv").read_text().splitlines()
     assert len(curve) > 1 and "addon_return" in curve[0]
-    rows = [dict(zip(curve[0].split(","), line.split(","), strict=True)) for line in curve[1:]]
-    assert all(float(r["addon_return"]) <= 0 for r in rows)
+    # the residual learned from the add-on channel: every stored reward is r_R = -|x'|/2.4 of
+    # the transition's next state (not the basic reward, which is positive near x = 0)
+    _assert_buffer_holds_addon(result.run_dir / "checkpoints" / "replay_buffer.pkl", 200)
+
+
+def _assert_buffer_holds_addon(path, n):
+    from stable_baselines3.common.save_util import load_from_pkl
+
+    buffer = load_from_pkl(path)  # rq's own checkpoint of this test run
+    rewards = buffer.rewards[:n, 0]
+    addon = -np.abs(buffer.next_observations[:n, 0, 0].astype(np.float64)) / 2.4
+    assert buffer.pos == n and np.ptp(rewards) > 0
+    np.testing.assert_allclose(rewards, addon, rtol=1e-6, atol=1e-7)
 
 
 def test_customize_sac_mountaincar_prior_uses_table4_defaults(tmp_path, priors):
@@ -208,7 +219,7 @@ def test_customize_with_td3_prior_and_std(tmp_path, priors):
     )
     model = load_model(result.model_path)
     assert model.prior.algo == "td3" and model.prior.std == pytest.approx(0.2)
-    assert read_embedded_prior_meta(result.model_path)["std"] == pytest.approx(0.2)
+    assert read_embedded_prior(result.model_path)[1]["std"] == pytest.approx(0.2)
     cfg = _config(result.run_dir)
     assert cfg["prior_std"] == 0.2 and cfg["prior_algo"] == "td3"
 
@@ -233,8 +244,8 @@ def test_customized_run_resumes_with_its_prior(tmp_path, priors):
     model = load_model(result.model_path, CARTPOLE)
     assert model.num_timesteps == 300 and type(model).__name__ == "ResidualSoftDQN"
     assert model.prior_hash == file_hash(priors["soft"]) and model.omega_prime == 1.0
-    # it kept training on the add-on channel
-    assert result.metrics["eval"]["addon_return"]["mean"] <= 0
+    # it kept training on the add-on channel (the checkpoint after the resumed 100 steps)
+    _assert_buffer_holds_addon(out / "checkpoints" / "replay_buffer.pkl", 300)
 
 
 # ---- prior-scale measurement ------------------------------------------------------------------------
@@ -368,10 +379,14 @@ def test_omega_prime_prior_is_the_priors_own_temperature(tmp_path):
 @pytest.mark.parametrize(
     "kwargs,message",
     [
-        (dict(omega_prime=0.0), "omega-prime must be > 0"),
-        (dict(omega_prime=-1.0), "omega-prime must be > 0"),
+        (dict(omega_prime=0.0), "omega-prime must be a finite number > 0"),
+        (dict(omega_prime=-1.0), "omega-prime must be a finite number > 0"),
+        (dict(omega_prime=float("nan")), "omega-prime must be a finite number > 0"),
+        (dict(omega_prime=float("inf")), "omega-prime must be a finite number > 0"),
         (dict(omega_prime="abc"), "omega-prime must be a positive number, 'auto' or 'prior'"),
-        (dict(alpha_hat=0.0), "alpha-hat must be > 0"),
+        (dict(alpha_hat=0.0), "alpha-hat must be a finite number > 0"),
+        (dict(alpha_hat=float("nan")), "alpha-hat must be a finite number > 0"),
+        (dict(no_such_setting=1), "unknown customize setting"),
         (dict(alpha_hat="auto"), "only available for continuous actions"),
         (dict(timesteps=0), "positive number"),
         (dict(method="magic"), "unknown method"),

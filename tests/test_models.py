@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rqcli.errors import RQError
-from rqcli.models import load_model
+from rqcli.serialization import load_model
 from rqcli.tasks import get_task
 from rqcli.training import train_prior
 

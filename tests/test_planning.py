@@ -1,9 +1,12 @@
-"""Residual maximum-entropy MCTS: exact values on a tiny tree MDP, snapshots, plan_episodes."""
+"""Residual maximum-entropy MCTS: exact values on a tiny tree MDP, snapshots, the planners,
+plan_episodes and the ``plan`` entry point."""
 
 from __future__ import annotations
 
+import ast
 import copy
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -15,13 +18,20 @@ from rqcli.addons import AddOn, load_addon
 from rqcli.channels import make_env
 from rqcli.errors import RQError
 from rqcli.planning import (
-    NaivePlanner,
+    PlanSettings,
     ResidualMENTS,
+    RootParallelPlanner,
+    decision_line,
+    merge_roots,
+    plan,
     plan_episodes,
     restore,
     snapshot,
     soft_value,
+    split_iterations,
+    step_unobserved,
     tree_policy_probs,
+    unobserved_steps_problem,
 )
 from rqcli.tabular import residual_soft_value_iteration
 from rqcli.tasks import Task, get_task
@@ -151,9 +161,8 @@ def search_tree(b, depth, horizon, iterations, r_R, log_pi, seed=0, **kw):
     task, addon = tree_task(b, depth, r_R)
     env = make_env(task, addon, channel="addon", monitor=False)
     obs, _ = env.reset(seed=0)
-    planner = ResidualMENTS(
-        TablePrior(log_pi), b, iterations=iterations, horizon=horizon, rng=seed, **kw
-    )
+    settings = PlanSettings(iterations=iterations, horizon=horizon, **kw)
+    planner = ResidualMENTS(TablePrior(log_pi), b, settings, rng=seed)
     return planner, planner.search(env, obs)
 
 
@@ -292,9 +301,8 @@ def test_zero_addon_keeps_prior_ranking_on_cartpole():
     env = make_env(task, zero_addon("cartpole"), channel="addon", monitor=False)
     obs, _ = env.reset(seed=3)
     prior = LinearPrior()
-    planner = ResidualMENTS(
-        prior, 2, iterations=20, horizon=4, omega_prime=0.5, alpha_hat=0.5, rng=0
-    )
+    settings = PlanSettings(iterations=20, horizon=4, omega_prime=0.5, alpha_hat=0.5)
+    planner = ResidualMENTS(prior, 2, settings, rng=0)
     for _ in range(3):
         state = snapshot(env)
         root = planner.search(env, obs, state=state)
@@ -305,21 +313,62 @@ def test_zero_addon_keeps_prior_ranking_on_cartpole():
         obs, *_ = env.step(expected)
 
 
-def test_naive_planner_builds_the_same_tree():
+def test_replay_strategy_builds_the_same_tree():
     task = get_task("cartpole")
     addon = load_addon("rewards/cartpole_center.yaml", task)
     env = make_env(task, addon, channel="addon", monitor=False)
     obs, _ = env.reset(seed=1)
-    kw = dict(iterations=25, horizon=4, epsilon=0.5, gamma=0.95, rng=7)
-    fast = ResidualMENTS(LinearPrior(), 2, **kw)
+    settings = PlanSettings(iterations=25, horizon=4, epsilon=0.5, gamma=0.95)
+    fast = ResidualMENTS(LinearPrior(), 2, settings, rng=7)
     root_fast = fast.search(env, obs, state=snapshot(env))
     real = make_env(task, addon, channel="addon", monitor=False)
     real.reset(seed=1)
-    slow = NaivePlanner(LinearPrior(), 2, **kw)
-    root_slow = slow.search(real, obs)
+    slow = ResidualMENTS(LinearPrior(), 2, replace(settings, strategy="replay"), rng=7)
+    root_slow = slow.search(real, obs)  # deep copies of real: real itself is never stepped
     np.testing.assert_array_equal(root_fast.q, root_slow.q)
     np.testing.assert_array_equal(root_fast.n, root_slow.n)
     assert slow.stats.env_steps > fast.stats.env_steps  # the naive one replays paths
+    assert real._length == 0
+
+
+def _make_sim(task, addon, seed=0):
+    def make_sim():
+        sim = make_env(task, addon, channel="addon", monitor=False)
+        sim.reset(seed=seed)
+        return sim
+
+    return make_sim
+
+
+@pytest.mark.parametrize("strategy,workers", [("snapshot", 1), ("replay", 1), ("snapshot", 2)])
+def test_planners_share_one_interface(strategy, workers):
+    """reset(seed) + plan(obs, snapshot(real)): the action of a search seeded the same way."""
+    from rqcli.planning import make_planner
+
+    task = get_task("cartpole")
+    addon = load_addon("rewards/cartpole_center.yaml", task)
+    settings = PlanSettings(
+        iterations=12, horizon=3, epsilon=0.5, strategy=strategy, workers=workers
+    )
+    real = make_env(task, addon, channel="addon", monitor=False)
+    obs, _ = real.reset(seed=2)
+    reference = ResidualMENTS(
+        LinearPrior(), 2, replace(settings, workers=1), rng=np.random.default_rng([3, 0])
+    )
+    reference_sim = _make_sim(task, addon)()
+    with make_planner(LinearPrior(), 2, settings, _make_sim(task, addon)) as planner:
+        assert isinstance(planner, RootParallelPlanner if workers > 1 else ResidualMENTS)
+        planner.reset([3, 0])
+        for _ in range(3):
+            state = snapshot(real)
+            action = planner.plan(obs, state)
+            assert planner.stats.searches == 1 and planner.stats.iterations == 12
+            if workers == 1:  # one random stream per episode, continued over its decisions
+                root = reference.search(reference_sim, obs, state)
+                assert action == int(np.argmax(reference.root_scores(root)))
+            obs, *_ = real.step(action)
+    with pytest.raises(RQError, match="no simulator"):
+        ResidualMENTS(LinearPrior(), 2, replace(settings, workers=1)).plan(obs, snapshot(real))
 
 
 # ---- snapshot / restore ----------------------------------------------------------------------
@@ -407,12 +456,13 @@ def test_snapshot_errors():
         restore(mc, snapshot(cart))
 
 
-# ---- plan_episodes and input errors ----------------------------------------------------------
+# ---- plan_episodes, plan and input errors ---------------------------------------------------
 
 
 def test_plan_episodes_cartpole_records():
     calls = []
-    kw = dict(episodes=2, seed=4, iterations=8, horizon=3, epsilon=0.5, max_steps=5)
+    settings = PlanSettings(iterations=8, horizon=3, epsilon=0.5, max_steps=5)
+    kw = dict(episodes=2, seed=4, settings=settings)
     records = plan_episodes(
         "cartpole",
         LinearPrior(),
@@ -438,9 +488,9 @@ def test_plan_episodes_cartpole_records():
     ]
 
 
-@pytest.mark.parametrize("naive,workers", [(False, 1), (True, 1), (False, 2)])
-def test_plan_episodes_on_tree_follows_exact_residual_policy(naive, workers):
-    """The snapshot, naive and root-parallel (2 processes) planners all act exactly."""
+@pytest.mark.parametrize("strategy,workers", [("snapshot", 1), ("replay", 1), ("snapshot", 2)])
+def test_plan_episodes_on_tree_follows_exact_residual_policy(strategy, workers):
+    """The snapshot, replay (naive) and root-parallel (2 processes) planners all act exactly."""
     b, depth, gamma, alpha_hat, omega_prime = 3, 3, 0.9, 0.6, 0.9
     r_R, log_pi = random_tables(b, depth, 21)
     task, addon = tree_task(b, depth, r_R)
@@ -450,13 +500,15 @@ def test_plan_episodes_on_tree_follows_exact_residual_policy(naive, workers):
         addon,
         episodes=2,
         seed=0,
-        iterations=200,
-        horizon=depth,
-        omega_prime=omega_prime,
-        alpha_hat=alpha_hat,
-        gamma=gamma,
-        naive=naive,
-        workers=workers,
+        settings=PlanSettings(
+            iterations=200,
+            horizon=depth,
+            omega_prime=omega_prime,
+            alpha_hat=alpha_hat,
+            gamma=gamma,
+            strategy=strategy,
+            workers=workers,
+        ),
     )
     exact = tabular_residual_q(b, depth, r_R, log_pi, gamma, alpha_hat, omega_prime)
     s, expected_return = 0, 0.0
@@ -469,18 +521,94 @@ def test_plan_episodes_on_tree_follows_exact_residual_policy(naive, workers):
         assert rec["addon_return"] == pytest.approx(expected_return, abs=1e-12)
 
 
+def test_replay_and_snapshot_planners_play_the_same_episodes():
+    timing = ("decisions_per_second", "planning_seconds", "outside_env_share")
+    settings = PlanSettings(iterations=10, horizon=3, epsilon=0.5, max_steps=6)
+    runs = [
+        plan_episodes(
+            "cartpole",
+            LinearPrior(),
+            "rewards/cartpole_center.yaml",
+            2,
+            11,
+            replace(settings, strategy=strategy),
+        )
+        for strategy in ("snapshot", "replay")
+    ]
+    drop = ("env_steps_per_decision", *timing)  # the replay planner steps more
+    snap, rep = ([{k: v for k, v in r.items() if k not in drop} for r in run] for run in runs)
+    assert snap == rep
+    assert all(
+        r["env_steps_per_decision"] > s["env_steps_per_decision"]
+        for s, r in zip(*runs, strict=True)
+    )
+
+
+def test_plan_entry_point_summary_and_decision_line():
+    settings = PlanSettings(iterations=6, horizon=2, max_steps=4)
+    calls = []
+    result = plan(
+        "cartpole",
+        LinearPrior(),
+        None,  # the task's default add-on
+        settings,
+        episodes=2,
+        seed=3,
+        progress=lambda i, step: calls.append((i, step)),
+    )
+    summary, records = result["summary"], result["episodes"]
+    default = load_addon(get_task("cartpole").default_addon_path, "cartpole")
+    timing = ("decisions_per_second", "planning_seconds", "outside_env_share")
+    again = plan_episodes("cartpole", LinearPrior(), default, 2, 3, settings)
+    assert [{k: v for k, v in r.items() if k not in timing} for r in records] == [
+        {k: v for k, v in r.items() if k not in timing} for r in again
+    ]
+    assert calls == [(i, s) for i in range(2) for s in range(1, 5)]
+    assert summary["task"] == "cartpole" and summary["episodes"] == 2
+    assert summary["addon_return"]["mean"] == pytest.approx(
+        np.mean([r["addon_return"] for r in records])
+    )
+    for key in ("decisions_per_second", "env_steps_per_decision", "outside_env_share"):
+        assert summary[key] == pytest.approx(np.mean([r[key] for r in records]))
+    assert summary["planner"] == {**settings.as_dict(), "gamma": 0.99}
+    line = decision_line(
+        {"decisions_per_second": 12.345, "env_steps_per_decision": 40.4, "outside_env_share": 0.25}
+    )
+    assert line == (
+        "12.3 decisions/s, 40 env steps per decision, 25.0% of planning time outside env steps"
+    )
+    with pytest.raises(RQError, match="prior zip"):
+        plan("cartpole", LinearPrior(), None, settings, 1, 0, prior_temperature=0.5)
+    with pytest.raises(RQError, match="needs discrete actions.*rq customize"):
+        plan("mountaincar", LinearPrior(), None, settings, 1, 0)
+    with pytest.raises(RQError, match="add-on"):
+        plan(tree_task(2, 2, np.zeros((7, 2)))[0], LinearPrior(), None, settings, 1, 0)
+
+
+@pytest.mark.parametrize(
+    "kwargs,message",
+    [
+        (dict(iterations=0), "--iterations must be an integer of at least 1"),
+        (dict(horizon=0), "--horizon"),
+        (dict(workers=1.5), "--workers"),
+        (dict(max_steps=0), "--max-steps"),
+        (dict(alpha_hat=0.0), "--alpha-hat"),
+        (dict(omega_prime=float("nan")), "--omega-prime"),
+        (dict(epsilon=-1), "--epsilon"),
+        (dict(gamma=1.5), "--gamma"),
+        (dict(strategy="naive"), "unknown planner strategy"),
+        (dict(strategy="replay", workers=2), "replay planner runs in one process"),
+        (dict(iterations=4, workers=5), "must not exceed iterations"),
+        (dict(rollout_observations="no"), "rollout_observations"),
+    ],
+)
+def test_settings_are_checked(kwargs, message):
+    with pytest.raises(RQError, match=message):
+        PlanSettings(**kwargs)
+
+
 def test_bad_inputs():
     prior = UniformPrior(2)
-    with pytest.raises(RQError, match="iterations"):
-        ResidualMENTS(prior, 2, iterations=0)
-    with pytest.raises(RQError, match="horizon"):
-        ResidualMENTS(prior, 2, horizon=0)
-    with pytest.raises(RQError, match="alpha_hat"):
-        ResidualMENTS(prior, 2, alpha_hat=0.0)
-    with pytest.raises(RQError, match="iterations"):
-        plan_episodes("cartpole", prior, "rewards/cartpole_center.yaml", 1, 0, iterations=0)
-    with pytest.raises(RQError, match="horizon"):
-        plan_episodes("cartpole", prior, "rewards/cartpole_center.yaml", 1, 0, horizon=0)
     with pytest.raises(RQError, match="rq customize"):
         plan_episodes("mountaincar", prior, "rewards/mountaincar_no_negative.yaml", 1, 0)
     continuous = copy.copy(prior)
@@ -489,22 +617,28 @@ def test_bad_inputs():
         ResidualMENTS(continuous, 2)
     with pytest.raises(RQError, match="add-on"):
         plan_episodes("cartpole", prior, None, 1, 0)
+    for episodes in (0, 1.5, True):
+        with pytest.raises(RQError, match="--episodes"):
+            plan_episodes("cartpole", prior, "rewards/cartpole_center.yaml", episodes, 0)
     with pytest.raises(RQError, match=r"shape \(1, 3\), expected \(1, 2\)"):
         plan_episodes(
-            "cartpole", UniformPrior(3), "rewards/cartpole_center.yaml", 1, 0, iterations=2
+            "cartpole",
+            UniformPrior(3),
+            "rewards/cartpole_center.yaml",
+            1,
+            0,
+            PlanSettings(iterations=2),
         )
     bare = get_task("cartpole").make()  # not wrapped in RewardChannels
     obs, _ = bare.reset(seed=0)
     with pytest.raises(RQError, match="RewardChannels"):
-        ResidualMENTS(prior, 2, iterations=2).search(bare, obs)
+        ResidualMENTS(prior, 2, PlanSettings(iterations=2)).search(bare, obs)
 
 
 # ---- skipping highway observations on rollout steps ------------------------------------------
 
 
 def test_unobserved_highway_steps_match_normal_steps():
-    from rqcli.planning.simulators import step_unobserved, unobserved_steps_problem
-
     task = get_task("highway-fast")
     addon = load_addon("rewards/highway_right_lane.yaml", task)
     a = make_env(task, addon, channel="addon", monitor=False)
@@ -530,15 +664,8 @@ def test_search_without_rollout_observations_builds_the_same_tree():
     start = snapshot(env)  # the search moves env: both searches start from this state
     roots = []
     for observe in (True, False):
-        planner = ResidualMENTS(
-            UniformPrior(5),
-            5,
-            iterations=8,
-            horizon=3,
-            gamma=0.8,
-            rng=0,
-            rollout_observations=observe,
-        )
+        settings = PlanSettings(iterations=8, horizon=3, gamma=0.8, rollout_observations=observe)
+        planner = ResidualMENTS(UniformPrior(5), 5, settings, rng=0)
         roots.append(planner.search(env, obs, state=start))
     np.testing.assert_array_equal(roots[0].q, roots[1].q)
     np.testing.assert_array_equal(roots[0].n, roots[1].n)
@@ -549,9 +676,8 @@ def test_rollout_observations_refused_for_python_addons():
     addon = load_addon("rewards/highway_right_lane.py", task)
     env = make_env(task, addon, channel="addon", monitor=False)
     obs, _ = env.reset(seed=0)
-    planner = ResidualMENTS(
-        UniformPrior(5), 5, iterations=2, horizon=2, rng=0, rollout_observations=False
-    )
+    settings = PlanSettings(iterations=2, horizon=2, rollout_observations=False)
+    planner = ResidualMENTS(UniformPrior(5), 5, settings, rng=0)
     with pytest.raises(RQError, match="cannot skip"):
         planner.search(env, obs, state=snapshot(env))
 
@@ -560,8 +686,6 @@ def test_rollout_observations_refused_for_python_addons():
 
 
 def test_split_and_merge_roots_by_hand():
-    from rqcli.planning.parallel import merge_roots, split_iterations
-
     assert split_iterations(50, 2) == [25, 25] and split_iterations(7, 3) == [3, 2, 2]
     q, n = merge_roots(
         [np.array([1.0, 0.0, -2.0]), np.array([3.0, 5.0, 0.0])],
@@ -594,51 +718,71 @@ class HighwayPrior:
 def test_root_parallel_equals_merged_single_searches(
     task_name, addon_file, prior, n_actions, iterations, horizon
 ):
-    from rqcli.planning.parallel import RootParallelPlanner, merge_roots, split_iterations
-
     task = get_task(task_name)
     addon = load_addon(addon_file, task)
-    kwargs = dict(
-        prior=prior, n_actions=n_actions, iterations=iterations, horizon=horizon, epsilon=0.5
-    )
+    settings = PlanSettings(iterations=iterations, horizon=horizon, epsilon=0.5, workers=2)
     real = make_env(task, addon, channel="addon", monitor=False)
     obs, _ = real.reset(seed=3)
     for _ in range(2):
         obs, *_ = real.step(1)
     state = snapshot(real)
+    make_sim = _make_sim(task, addon)
 
-    def make_sim():
-        sim = make_env(task, addon, channel="addon", monitor=False)
-        sim.reset(seed=0)
-        return sim
-
-    with RootParallelPlanner(make_sim, kwargs, workers=2) as par:
-        action = par.plan(obs, state, [7, 1])
+    with RootParallelPlanner(prior, n_actions, settings, make_sim) as par:
+        par.reset([7])
+        par.plan(obs, snapshot(real))  # decision 0 of the episode seeded [7]
+        action = par.plan(obs, state)  # decision 1: seed [7, 1]
         q_par, n_par = par.last_q, par.last_n
         assert par.stats.iterations == iterations and par.stats.cores == 2
     qs, ns = [], []
     for w, iters in enumerate(split_iterations(iterations, 2)):  # worker w seeded [7, 1, w]
         single = ResidualMENTS(
-            **{**kwargs, "iterations": iters}, rng=np.random.default_rng([7, 1, w])
+            prior, n_actions, replace(settings, workers=1), rng=np.random.default_rng([7, 1, w])
         )
-        root = single.search(make_sim(), obs, state=state)
+        root = single.search(make_sim(), obs, state=state, iterations=iters)
         qs.append(root.q)
         ns.append(root.n)
     q, n = merge_roots(qs, ns)
     np.testing.assert_allclose(q_par, q, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(n_par, n)
     assert n.sum() == iterations
-    assert action == int(np.argmax(q + single.omega_prime * single._node_log_pi(root)))
+    assert action == int(np.argmax(q + single.omega_prime * single.node_log_pi(root)))
+    assert action == int(np.argmax(single.root_scores(root, q)))
 
 
-def test_root_parallel_bad_inputs():
-    b, depth = 2, 2
-    r_R, log_pi = random_tables(b, depth, 3)
-    task, addon = tree_task(b, depth, r_R)
-    kw = dict(episodes=1, seed=0, iterations=4, horizon=depth)
-    with pytest.raises(RQError, match="workers must be an integer >= 1"):
-        plan_episodes(task, TablePrior(log_pi), addon, workers=0, **kw)
-    with pytest.raises(RQError, match="naive planner runs in one process"):
-        plan_episodes(task, TablePrior(log_pi), addon, workers=2, naive=True, **kw)
-    with pytest.raises(RQError, match="must not exceed iterations"):
-        plan_episodes(task, TablePrior(log_pi), addon, workers=5, **kw)
+# ---- the package's import graph --------------------------------------------------------------
+
+
+def test_planning_modules_import_no_cycle_and_no_higher_layer():
+    """Every import between rqcli.planning's modules (also inside functions) goes one way."""
+    root = Path(__file__).resolve().parents[1] / "rqcli" / "planning"
+    allowed = {"rqcli.addons", "rqcli.channels", "rqcli.errors", "rqcli.priors", "rqcli.tasks"}
+    allowed |= {"rqcli.serialization", "rqcli.evaluation", "rqcli.tasks.highway"}
+    graph = {}
+    for path in root.glob("*.py"):
+        name = f"rqcli.planning.{path.stem}"
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("rqcli"):
+                deps.add(node.module)
+            elif isinstance(node, ast.Import):
+                deps |= {a.name for a in node.names if a.name.startswith("rqcli")}
+        outside = {d for d in deps if not d.startswith("rqcli.planning")}
+        assert outside <= allowed, (name, outside - allowed)
+        graph[name] = {d for d in deps if d.startswith("rqcli.planning.")}
+    assert len(graph) >= 10
+    done: set[str] = set()
+
+    def visit(name, stack):
+        assert name not in stack, f"import cycle: {' -> '.join([*stack, name])}"
+        if name in done:
+            return
+        for dep in graph.get(name, ()):
+            visit(dep, [*stack, name])
+        done.add(name)
+
+    for name in graph:
+        if name != "rqcli.planning.__init__":
+            visit(name, [])
+    for name, deps in graph.items():
+        assert "rqcli.planning.__init__" not in deps and "rqcli.planning" not in deps, name

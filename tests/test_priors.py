@@ -23,8 +23,8 @@ from fixtures import (
 )
 
 from rqcli.errors import RQError
-from rqcli.models import check_spaces, detect_algo, load_model, read_zip_data
-from rqcli.priors import PriorPolicy, load_prior
+from rqcli.priors import PriorPolicy
+from rqcli.serialization import check_spaces, detect_algo, load_model, load_prior, read_zip_data
 from rqcli.tasks import get_task
 
 CARTPOLE = get_task("cartpole")
@@ -305,7 +305,7 @@ def _vecnormalized_ppo(folder):
 def test_vecnormalize_statistics_are_applied(tmp_path):
     model, venv, path = _vecnormalized_ppo(tmp_path / "vn")
     prior = load_prior(path, CARTPOLE)
-    assert prior.clip_obs == 5.0
+    assert prior.obs_norm.clip_obs == 5.0
     obs = cartpole_obs(64) * 3  # some observations get clipped at +-5
     normalized = venv.normalize_obs(obs).astype(np.float32)  # SB3's own normalization
     assert np.abs(normalized).max() == pytest.approx(5.0)

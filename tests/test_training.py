@@ -16,8 +16,7 @@ from fixtures import cartpole_obs, mountaincar_obs, sac_model, save, soft_dqn_mo
 import rqcli.training as training
 from rqcli.errors import RQError
 from rqcli.imitation_priors import collect_demos, load_demos, train_bc, train_gail
-from rqcli.models import load_model
-from rqcli.priors import load_prior
+from rqcli.serialization import load_model, load_prior
 from rqcli.tasks import get_task
 from rqcli.training import resume, train_prior
 

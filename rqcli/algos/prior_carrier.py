@@ -1,8 +1,10 @@
 """Models that need their prior at run time carry it inside their own zip.
 
 ``save`` writes the usual SB3 zip and adds ``rq_prior.zip`` (the prior's own zip, verbatim)
-and ``rq_prior.json`` (its algorithm, temperature/std and sha256 content hash); ``load``
-restores the prior, so a customized ``model.zip`` is self-contained for ``rq eval``.
+and ``rq_prior.json`` (its algorithm, temperature/std, observation statistics and sha256
+content hash). Restoring the prior is loading, which lives in one place:
+:func:`rqcli.serialization.load_model` (``attach_embedded_prior``). A carrier loaded with
+plain ``Class.load`` has no prior and says so when it is used.
 """
 
 from __future__ import annotations
@@ -13,20 +15,41 @@ import json
 import zipfile
 from pathlib import Path
 
-import numpy as np
+from rqcli.errors import RQError
+from rqcli.priors import PriorPolicy
 
-from rqcli.priors import PriorPolicy, prior_from_bytes
+EMBEDDED_PRIOR = "rq_prior.zip"
+EMBEDDED_PRIOR_META = "rq_prior.json"
 
 
 class PriorCarrier:
+    """Mixin for SB3 algorithms that hold a frozen :class:`~rqcli.priors.PriorPolicy`.
+
+    It learns nothing itself: it keeps the prior that gives the learner's ``log pi``
+    (docs/method.md, "Where log pi comes from"), its zip bytes (``prior_hash`` is their
+    sha256), and writes both into the learner's own zip on :meth:`save`. It has no
+    constructor of its own and takes no constructor parameters: the class that mixes it in
+    (:class:`~rqcli.algos.residual_dqn.ResidualSoftDQN`,
+    :class:`~rqcli.algos.residual_sac.ResidualSAC`, the baselines of
+    :mod:`rqcli.algos.prior_baselines`) sets ``self.prior`` and calls :meth:`set_prior`.
+    """
+
     prior: PriorPolicy | None
     _prior_blob: bytes | None = None
 
     def set_prior(self, prior: PriorPolicy, blob: bytes | None = None) -> None:
         self.prior = prior
-        if blob is None and prior.source and Path(prior.source).exists():
+        if blob is None and prior.source and Path(prior.source).is_file():
             blob = Path(prior.source).read_bytes()
         self._prior_blob = blob
+
+    def require_prior(self) -> PriorPolicy:
+        if self.prior is None:
+            raise RQError(
+                f"this {getattr(self, 'rq_algo', type(self).__name__)} model has no prior attached; "
+                "load it with rqcli.load_model(path), which restores the prior embedded in the zip"
+            )
+        return self.prior
 
     @property
     def prior_hash(self) -> str | None:
@@ -36,69 +59,36 @@ class PriorCarrier:
         return [*super()._excluded_save_params(), "prior", "_prior_blob"]
 
     def save(self, path, exclude=None, include=None) -> None:
+        if isinstance(path, str | Path):
+            path = Path(path)
+            if path.suffix != ".zip":
+                path = path.with_suffix(".zip")
+        elif not (hasattr(path, "seek") and hasattr(path, "read")):
+            raise RQError("a model that carries a prior saves to a path or a seekable binary file")
         super().save(path, exclude=exclude, include=include)
-        if self._prior_blob is None or not isinstance(path, str | Path):
+        if self._prior_blob is None:
             return
-        path = Path(path)
-        if path.suffix != ".zip":
-            path = path.with_suffix(".zip")
-        rms = self.prior.obs_rms
+        norm = self.prior.obs_norm
         meta = {
             "algo": self.prior.algo,
             "temperature": getattr(self.prior, "temperature", None),
             "std": self.prior.std,
             "sha256": self.prior_hash,
-            "obs_norm": None
-            if rms is None
-            else {
-                "mean": np.asarray(rms.mean).tolist(),
-                "var": np.asarray(rms.var).tolist(),
-                "clip_obs": self.prior.clip_obs,
-            },
+            "obs_norm": None if norm is None else norm.as_dict(),
         }
+        if not isinstance(path, Path):
+            path.seek(0)
         with zipfile.ZipFile(path, "a") as zf:
-            zf.writestr("rq_prior.zip", self._prior_blob)
-            zf.writestr("rq_prior.json", json.dumps(meta))
-
-    @classmethod
-    def load(cls, path, env=None, device="auto", custom_objects=None, **kwargs):
-        model = super().load(path, env=env, device=device, custom_objects=custom_objects, **kwargs)
-        if isinstance(path, str | Path):
-            attach_embedded_prior(model, path)
-        return model
+            zf.writestr(EMBEDDED_PRIOR, self._prior_blob)
+            zf.writestr(EMBEDDED_PRIOR_META, json.dumps(meta))
 
 
-def attach_embedded_prior(model, path) -> None:
-    """Restore the prior stored in ``path`` (``rq_prior.zip``) onto a loaded model."""
-    model.prior, model._prior_blob = None, None
-    with zipfile.ZipFile(path) as zf:
-        if "rq_prior.zip" not in zf.namelist():
-            return
-        blob = zf.read("rq_prior.zip")
-        meta = json.loads(zf.read("rq_prior.json"))
-    model.prior = prior_from_bytes(
-        blob,
-        meta["algo"],
-        temperature=meta.get("temperature"),
-        std=meta.get("std"),
-        obs_space=model.observation_space,
-        act_space=model.action_space,
-        device=str(model.device),
-        obs_norm=meta.get("obs_norm"),
-    )
-    model._prior_blob = blob
-
-
-def read_embedded_prior_meta(path) -> dict | None:
-    with zipfile.ZipFile(path) as zf:
-        if "rq_prior.json" not in zf.namelist():
+def read_embedded_prior(path) -> tuple[bytes, dict] | None:
+    """(blob, meta) of the prior stored in a customized zip, or None for a zip without one."""
+    source = path if isinstance(path, str | Path) else io.BytesIO(path)
+    with zipfile.ZipFile(source) as zf:
+        names = zf.namelist()
+        if EMBEDDED_PRIOR not in names:
             return None
-        return json.loads(zf.read("rq_prior.json"))
-
-
-def embedded_prior_bytes(path) -> bytes | None:
-    with zipfile.ZipFile(path) as zf:
-        return zf.read("rq_prior.zip") if "rq_prior.zip" in zf.namelist() else None
-
-
-__all__ = ["PriorCarrier", "read_embedded_prior_meta", "embedded_prior_bytes", "io"]
+        meta = json.loads(zf.read(EMBEDDED_PRIOR_META)) if EMBEDDED_PRIOR_META in names else {}
+        return zf.read(EMBEDDED_PRIOR), meta

@@ -1,4 +1,4 @@
-"""Residual soft Q-learning (method.md, algorithm 1): a subclass of our soft DQN.
+"""Residual soft Q-learning (docs/method.md, "Residual soft Q-learning"): a subclass of soft DQN.
 
 Learns the residual Q_R = Q_hat - omega Q* from the add-on reward r_R alone:
 
@@ -27,7 +27,13 @@ class PriorLogProbReplayBuffer(ReplayBuffer):
     """SB3's ReplayBuffer plus ``log pi(.|s')`` of every stored transition, filled lazily.
 
     ``refresh(fn)`` computes the rows added since the last call in one batch; ``_get_samples``
-    then hands the rows of the sampled batch to ``last_next_log_pi`` (same env indices as SB3 draws).
+    then keeps the rows of the sampled batch in ``last_sample`` (the same env indices SB3 draws).
+    With ``optimize_memory_usage`` it caches nothing and the algorithm computes log pi itself.
+
+    :param args: positional arguments of :class:`~stable_baselines3.common.buffers.ReplayBuffer`
+        (``buffer_size``, ``observation_space``, ``action_space``, ...), passed through
+    :param kwargs: keyword arguments of :class:`~stable_baselines3.common.buffers.ReplayBuffer`
+        (``device``, ``n_envs``, ``optimize_memory_usage``, ...), passed through
     """
 
     def __init__(self, *args, **kwargs):
@@ -67,6 +73,26 @@ class PriorLogProbReplayBuffer(ReplayBuffer):
 
 
 class ResidualSoftDQN(PriorCarrier, SoftDQN):
+    """Residual soft Q-learning for discrete actions: learns Q_R from the add-on reward only.
+
+    Learns ``y = r_R + gamma (1 - done) alpha_hat logsumexp((Q_R_target(s') + omega' log pi(.|s')) / alpha_hat)``
+    and acts with ``pi_hat ∝ exp((Q_R + omega' log pi) / alpha_hat)`` (docs/method.md,
+    "Residual soft Q-learning"). The env's reward must be the add-on channel r_R.
+
+    :param policy: the policy model to use (``"MlpPolicy"``, ...), as for
+        :class:`~stable_baselines3.DQN`; its Q-network holds Q_R
+    :param env: the environment to learn from; its reward is the add-on r_R
+        (:func:`rqcli.channels.make_vec_env` with ``channel="addon"``)
+    :param prior: the frozen prior (:class:`~rqcli.priors.PriorPolicy`) giving
+        ``log pi(.|s)``; None only while loading (the prior is then restored from the zip)
+    :param omega_prime: omega' = omega * alpha, the weight of the prior's log pi
+    :param alpha_hat: temperature of the customized policy pi_hat (also stored as soft DQN's
+        ``alpha``)
+    :param kwargs: every other argument of :class:`~stable_baselines3.DQN`, passed through
+        :class:`~rqcli.algos.soft_dqn.SoftDQN`; without ``replay_buffer_class`` (and without
+        ``optimize_memory_usage``) the buffer is :class:`PriorLogProbReplayBuffer`
+    """
+
     rq_algo = "residual-dqn"
 
     def __init__(

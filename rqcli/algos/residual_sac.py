@@ -1,4 +1,4 @@
-"""Residual soft actor-critic (method.md, algorithm 2): a subclass of SB3's SAC.
+"""Residual soft actor-critic (docs/method.md, "Residual SAC"): a subclass of SB3's SAC.
 
 SB3's ``SAC.train`` is written once in :class:`HookedSAC` with two hooks, the critic target
 and the actor loss; :class:`ResidualSAC` overrides them with
@@ -13,94 +13,36 @@ pi_hat first copies pi.
 
 from __future__ import annotations
 
-import numpy as np
 import torch as th
-from stable_baselines3 import SAC
-from stable_baselines3.common.utils import polyak_update
-from torch.nn import functional as F
 
+from rqcli.algos.hooked_sac import HookedSAC
 from rqcli.algos.prior_carrier import PriorCarrier
 from rqcli.errors import RQError
 
 
-class HookedSAC(SAC):
-    """SB3's SAC loop with the critic target (`td_target`) and actor loss (`actor_objective`) as hooks."""
-
-    def td_target(self, replay_data, discounts, ent_coef) -> th.Tensor:
-        next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
-        next_q = th.cat(self.critic_target(replay_data.next_observations, next_actions), dim=1)
-        next_q, _ = th.min(next_q, dim=1, keepdim=True)
-        next_q = next_q - ent_coef * next_log_prob.reshape(-1, 1)
-        return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q
-
-    def actor_objective(self, observations, actions_pi, log_prob, ent_coef) -> th.Tensor:
-        q_pi = th.cat(self.critic(observations, actions_pi), dim=1)
-        min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
-        return (ent_coef * log_prob - min_q_pi).mean()
-
-    def prepare_batch(self, replay_data) -> None:
-        """Called once per sampled batch before the target and actor loss (a no-op here)."""
-
-    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        self.policy.set_training_mode(True)
-        optimizers = [self.actor.optimizer, self.critic.optimizer]
-        if self.ent_coef_optimizer is not None:
-            optimizers += [self.ent_coef_optimizer]
-        self._update_learning_rate(optimizers)
-        ent_coef_losses, ent_coefs, actor_losses, critic_losses = [], [], [], []
-        for gradient_step in range(gradient_steps):
-            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            self.prepare_batch(replay_data)
-            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
-            if self.use_sde:
-                self.actor.reset_noise()
-            actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
-            log_prob = log_prob.reshape(-1, 1)
-            ent_coef_loss = None
-            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
-                ent_coef = th.exp(self.log_ent_coef.detach())
-                ent_coef_loss = -(
-                    self.log_ent_coef * (log_prob + self.target_entropy).detach()
-                ).mean()
-                ent_coef_losses.append(ent_coef_loss.item())
-            else:
-                ent_coef = self.ent_coef_tensor
-            ent_coefs.append(ent_coef.item())
-            if ent_coef_loss is not None and self.ent_coef_optimizer is not None:
-                self.ent_coef_optimizer.zero_grad()
-                ent_coef_loss.backward()
-                self.ent_coef_optimizer.step()
-
-            with th.no_grad():
-                target_q_values = self.td_target(replay_data, discounts, ent_coef)
-            current_q_values = self.critic(replay_data.observations, replay_data.actions)
-            critic_loss = 0.5 * sum(F.mse_loss(q, target_q_values) for q in current_q_values)
-            critic_losses.append(critic_loss.item())
-            self.critic.optimizer.zero_grad()
-            critic_loss.backward()
-            self.critic.optimizer.step()
-
-            actor_loss = self.actor_objective(
-                replay_data.observations, actions_pi, log_prob, ent_coef
-            )
-            actor_losses.append(actor_loss.item())
-            self.actor.optimizer.zero_grad()
-            actor_loss.backward()
-            self.actor.optimizer.step()
-
-            if gradient_step % self.target_update_interval == 0:
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
-        self._n_updates += gradient_steps
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/ent_coef", np.mean(ent_coefs))
-        self.logger.record("train/actor_loss", np.mean(actor_losses))
-        self.logger.record("train/critic_loss", np.mean(critic_losses))
-        if ent_coef_losses:
-            self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
-
-
 class ResidualSAC(PriorCarrier, HookedSAC):
+    """Residual SAC for continuous actions: twin critics learn Q_R, the actor is pi_hat.
+
+    Critic: ``y = r_R + gamma (1-done) (min_i Q_R_target_i(s',a') + omega'_t log pi(a'|s') - alpha_hat log pi_hat(a'|s'))``;
+    actor: ``min E[alpha_hat log pi_hat(a|s) - min_i Q_R_i(s,a) - omega'_t log pi(a|s)]``, with
+    ``omega'_t = omega' * warmstart_scale`` for the first ``warmstart_steps`` env steps
+    (docs/method.md, "Residual SAC"). The env's reward must be the add-on channel r_R.
+
+    :param policy: the policy model to use (``"MlpPolicy"``, ...), as for
+        :class:`~stable_baselines3.SAC`; its actor is pi_hat, its critics Q_R
+    :param env: the environment to learn from; its reward is the add-on r_R
+        (:func:`rqcli.channels.make_vec_env` with ``channel="addon"``)
+    :param prior: the frozen prior (:class:`~rqcli.priors.PriorPolicy`) giving
+        ``log pi(a|s)`` of normalized actions; None only while loading (restored from the zip)
+    :param omega_prime: omega' = omega * alpha, the weight of the prior's log pi
+    :param alpha_hat: temperature of pi_hat, i.e. SAC's ``ent_coef``: a number, or ``"auto"``
+        (``"auto_<init>"``) to learn it as SB3 does; ignored when ``kwargs`` has ``ent_coef``
+    :param warmstart_steps: env steps (``num_timesteps``, all envs) during which omega' is scaled
+    :param warmstart_scale: the factor on omega' during the warm start (appendix E.2: 10)
+    :param kwargs: every other argument of :class:`~stable_baselines3.SAC` (learning rate,
+        buffer, ``tau``, ``use_sde``, ``target_entropy``, ...), passed through unchanged
+    """
+
     rq_algo = "residual-sac"
 
     def __init__(

@@ -20,6 +20,20 @@ from torch.nn import functional as F
 
 
 class SoftDQN(DQN):
+    """Soft (maximum-entropy) DQN: SB3's DQN with a soft target and a Boltzmann acting policy.
+
+    Learns ``y = r + gamma (1 - done) alpha logsumexp(Q_target(s') / alpha)`` and acts with
+    ``pi(a|s) = softmax(Q(s, .) / alpha)`` (docs/method.md, "Residual soft Q-learning").
+
+    :param policy: the policy model to use (``"MlpPolicy"``, ...), as for
+        :class:`~stable_baselines3.DQN`
+    :param env: the environment to learn from (its reward is what ``Q`` estimates)
+    :param alpha: the entropy temperature; saved in the zip so that a prior's
+        ``log pi = log_softmax(Q / alpha)`` can be recomputed exactly
+    :param kwargs: every other argument of :class:`~stable_baselines3.DQN` (learning rate,
+        buffer, exploration schedule, ``max_grad_norm``, ...), passed through unchanged
+    """
+
     rq_algo = "soft-dqn"
 
     def __init__(self, policy, env, alpha: float = 1.0, **kwargs):

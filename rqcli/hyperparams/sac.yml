@@ -1,5 +1,5 @@
 # SAC priors, keyed by task. MountainCar: rl_zoo3's MountainCarContinuous-v0 entry with the
-# paper's 1e5 steps (Table 2); parking: Table 2 / tasks.md; MuJoCo: rl_zoo3 defaults.
+# paper's 1e5 steps (Table 2); parking: Table 2 / docs/tasks.md ("Parking"); MuJoCo: rl_zoo3 defaults.
 default:
   n_timesteps: 1.0e5
   policy: MlpPolicy

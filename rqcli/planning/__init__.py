@@ -1,34 +1,52 @@
 """Zero-shot policy customization by planning: residual maximum-entropy MCTS.
 
-``plan_episodes`` runs episodes with the planner choosing every action; ``ResidualMENTS`` is
-the planner (``NaivePlanner`` the deep-copy-and-replay baseline, ``RootParallelPlanner`` the
-same search split over processes); ``snapshot`` / ``restore`` are the simulator state
-protocol it plans with.
+:func:`plan` is ``rq plan`` as a library call (checks, prior loading, episodes, summary);
+:func:`plan_episodes` runs episodes with a planner choosing every action. Every planner has
+the interface of :class:`Planner` (``reset(seed)``, ``plan(obs, state) -> action``, ``stats``,
+``close()``): :class:`ResidualMENTS` (one process; its simulator strategy restores node
+snapshots or, the naive reference, deep-copies the root and replays the path) and
+:class:`RootParallelPlanner` (the same search split over processes), both configured by one
+:class:`PlanSettings`. ``snapshot`` / ``restore`` are the simulator state protocol.
+
+Modules, lowest first: ``settings``, ``base`` (interface, counters), ``tree`` (nodes and
+formulas), ``simulators`` (snapshots), ``unobserved`` (steps without observations),
+``strategies``, ``mcts`` (the search), ``parallel``, ``episodes``, ``zero_shot``.
 """
 
-from rqcli.planning.mcts import (
-    NaivePlanner,
-    Node,
-    ResidualMENTS,
-    SearchStats,
-    plan_episodes,
-    soft_value,
-    tree_policy_probs,
-)
-from rqcli.planning.parallel import RootParallelPlanner
+from rqcli.planning.base import Planner, SearchStats
+from rqcli.planning.episodes import make_planner, plan_episodes
+from rqcli.planning.mcts import ResidualMENTS
+from rqcli.planning.parallel import RootParallelPlanner, merge_roots, split_iterations
+from rqcli.planning.settings import STRATEGIES, PlanSettings
 from rqcli.planning.simulators import env_family, restore, snapshot, supports_snapshots
+from rqcli.planning.strategies import ReplayPaths, RestoreSnapshots, SimulatorStrategy
+from rqcli.planning.tree import Node, soft_value, tree_policy_probs
+from rqcli.planning.unobserved import step_unobserved, unobserved_steps_problem
+from rqcli.planning.zero_shot import decision_line, plan
 
 __all__ = [
-    "NaivePlanner",
+    "STRATEGIES",
     "Node",
+    "PlanSettings",
+    "Planner",
+    "ReplayPaths",
     "ResidualMENTS",
+    "RestoreSnapshots",
     "RootParallelPlanner",
     "SearchStats",
+    "SimulatorStrategy",
+    "decision_line",
     "env_family",
+    "make_planner",
+    "merge_roots",
+    "plan",
     "plan_episodes",
     "restore",
     "snapshot",
     "soft_value",
+    "split_iterations",
+    "step_unobserved",
     "supports_snapshots",
     "tree_policy_probs",
+    "unobserved_steps_problem",
 ]

@@ -13,7 +13,9 @@ merged and the action is taken from the merged root::
 iterations, so it is not the same search; it costs one decision's wall time divided by about
 ``workers``. Worker processes are forked once per :class:`RootParallelPlanner` (they inherit
 the prior and the add-on, nothing is pickled but the root's snapshot and observation) and
-live until :meth:`close`. Results are deterministic for a given seed and worker count.
+live until :meth:`close`. Decision ``k`` of an episode started with ``reset(seed)`` has the
+decision seed ``[*seed, k]``; worker ``w`` draws from ``default_rng([*seed, k, w])`` (``w = 0``
+is the main process). Results are deterministic for a given seed and worker count.
 
 It pays where a search costs much more than the per-decision exchange (pickling the root
 snapshot, a pipe round trip: ~1 ms): highway-env (2.7-3.0x the naive planner's wall time with
@@ -24,12 +26,15 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import time
+from collections.abc import Callable
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
-from rqcli.errors import RQError
-from rqcli.planning.mcts import ResidualMENTS, SearchStats
+from rqcli.planning.base import Planner, SearchStats
+from rqcli.planning.mcts import ResidualMENTS
+from rqcli.planning.settings import PlanSettings
 
 __all__ = ["RootParallelPlanner", "merge_roots", "split_iterations"]
 
@@ -48,58 +53,61 @@ def merge_roots(qs: list[np.ndarray], ns: list[np.ndarray]) -> tuple[np.ndarray,
     return q, n
 
 
-def _worker(conn, make_sim, planner_kwargs: dict) -> None:
+def _worker(conn, prior: Any, n_actions: int, settings: PlanSettings, make_sim) -> None:
     import torch
 
     torch.set_num_threads(1)
-    sim = make_sim()
-    planner = ResidualMENTS(**planner_kwargs)
+    planner = ResidualMENTS(prior, n_actions, settings, make_sim=make_sim)
     try:
         while True:
             msg = conn.recv()
             if msg is None:
                 break
             state, obs, iterations, seed = msg
-            planner.iterations = iterations
-            planner.rng = np.random.default_rng(seed)
-            root = planner.search(sim, obs, state=state)
+            planner.reset(seed)
+            root = planner.search(planner.sim, obs, state, iterations=iterations)
             conn.send((root.q.copy(), root.n.copy(), planner.stats))
     except (EOFError, KeyboardInterrupt):
         pass
     finally:
-        sim.close()
+        planner.close()
         conn.close()
 
 
-class RootParallelPlanner:
-    """``workers`` residual MENTS searches per decision, one per process, roots merged.
+class RootParallelPlanner(Planner):
+    """``settings.workers`` residual MENTS searches per decision, one per process, roots merged.
 
-    ``make_sim()`` builds a planning env (RewardChannels-wrapped with the add-on), called once
-    in every process; ``planner_kwargs`` are :class:`ResidualMENTS`'s (``prior``,
-    ``n_actions``, ``iterations`` = the total, ``horizon``, ...). The main process runs the
-    first share itself. :meth:`plan` takes the real env's snapshot ``state`` and observation
-    and a ``seed`` for this decision; worker ``w`` draws from ``default_rng([seed, w])``.
+    :param prior: the prior, as for :class:`ResidualMENTS` (inherited by the forked workers)
+    :param n_actions: the size of the discrete action space
+    :param settings: as for :class:`ResidualMENTS`; ``iterations`` is the total over the
+        workers, ``workers`` the number of processes (the main process runs the first share)
+    :param make_sim: builds a planning env (RewardChannels-wrapped with the add-on), called
+        once in every process
+
+    :meth:`plan` sets ``last_q`` and ``last_n``, the merged root statistics.
     """
 
-    def __init__(self, make_sim, planner_kwargs: dict, workers: int):
-        if int(workers) != workers or workers < 1:
-            raise RQError(f"workers must be an integer >= 1; got {workers}")
-        if workers > planner_kwargs.get("iterations", 150):
-            raise RQError(
-                f"workers ({workers}) must not exceed iterations ({planner_kwargs['iterations']}); "
-                "use at most one worker per iteration"
-            )
-        self.workers = int(workers)
-        self.total_iterations = int(planner_kwargs.get("iterations", 150))
-        self.local = ResidualMENTS(**planner_kwargs)
-        self.sim = make_sim()
+    def __init__(
+        self,
+        prior: Any,
+        n_actions: int,
+        settings: PlanSettings,
+        make_sim: Callable[[], gym.Env],
+    ):
+        self.workers = int(settings.workers)
+        self.total_iterations = int(settings.iterations)
+        self.local = ResidualMENTS(prior, n_actions, settings, make_sim=make_sim)
         self.stats = SearchStats()
+        self._seed: list[Any] = [np.random.SeedSequence().entropy]  # until reset()
+        self._decision = 0
         self._conns, self._procs = [], []
         ctx = mp.get_context("fork")
         for _ in range(self.workers - 1):
             parent, child = ctx.Pipe()
             proc = ctx.Process(
-                target=_worker, args=(child, make_sim, dict(planner_kwargs)), daemon=True
+                target=_worker,
+                args=(child, prior, n_actions, settings, make_sim),
+                daemon=True,
             )
             proc.start()
             child.close()
@@ -110,15 +118,19 @@ class RootParallelPlanner:
     def omega_prime(self) -> float:
         return self.local.omega_prime
 
-    def plan(self, obs: Any, state: Any, seed: Any) -> int:
+    def reset(self, seed: Any) -> None:
+        self._seed, self._decision = list(np.atleast_1d(seed)), 0
+
+    def plan(self, obs: Any, state: Any) -> int:
+        """Merged root Q_R of the workers' searches; argmax_a Q_R(root, a) + omega' log pi(a|root)."""
         t0 = time.perf_counter()
+        seed = self._seed + [self._decision]
+        self._decision += 1
         shares = split_iterations(self.total_iterations, self.workers)
-        seed = list(np.atleast_1d(seed))
         for w, conn in enumerate(self._conns, start=1):
             conn.send((state, obs, shares[w], seed + [w]))
-        self.local.iterations = shares[0]
-        self.local.rng = np.random.default_rng(seed + [0])
-        root = self.local.search(self.sim, obs, state=state)
+        self.local.reset(seed + [0])
+        root = self.local.search(self.local.sim, obs, state, iterations=shares[0])
         qs, ns = [root.q], [root.n]
         stats = SearchStats()
         stats.add(self.local.stats)
@@ -129,11 +141,10 @@ class RootParallelPlanner:
             stats.add(wstats)  # iterations, env steps and env-step time summed over processes
         q, n = merge_roots(qs, ns)
         self.last_q, self.last_n = q, n
-        scores = q + self.local.omega_prime * self.local._node_log_pi(root)
         # one decision; wall time; env_step_time sums over the processes (``cores``)
         stats.searches, stats.total_time, stats.cores = 1, time.perf_counter() - t0, self.workers
         self.stats = stats
-        return int(np.argmax(scores))
+        return int(np.argmax(self.local.root_scores(root, q)))
 
     def close(self) -> None:
         for conn in self._conns:
@@ -147,10 +158,4 @@ class RootParallelPlanner:
             if proc.is_alive():
                 proc.terminate()
         self._conns, self._procs = [], []
-        self.sim.close()
-
-    def __enter__(self) -> RootParallelPlanner:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+        self.local.close()

@@ -36,20 +36,11 @@ Anything else raises :class:`RQError`. Nothing here renders.
 without the copies that keep it restorable (the planner does this at a node's last
 expansion, after which the node's snapshot is never needed again).
 
-Unobserved steps (``step_unobserved``): a step whose observation nobody reads (a planner's
-rollout or replay step) need not build it. For highway-env, where the Kinematics observation
-is ~20-28% of a step, ``step_unobserved`` bypasses ``observation_type.observe()`` for that one
-step and returns ``obs = None``; the dynamics, RNG draws, reward channels and ``info`` are
-those of a normal step. It is only allowed when nothing downstream reads the observation
-(:func:`unobserved_steps_problem`): the task's features must be highway's (they read
-``env.vehicle``) and the add-on a YAML expression that names neither ``obs`` nor
-``next_obs``. Other families step normally (their observations are cheap; CartPole's
-features even read ``next_obs``).
+Skipping the observation of steps nobody reads is :mod:`rqcli.planning.unobserved`.
 """
 
 from __future__ import annotations
 
-import ast
 import copy
 from typing import Any
 
@@ -63,8 +54,8 @@ __all__ = [
     "restore",
     "supports_snapshots",
     "env_family",
-    "step_unobserved",
-    "unobserved_steps_problem",
+    "wrapper_chain",
+    "copy_obs",
 ]
 
 _WRAPPER_SKIP = {
@@ -151,7 +142,8 @@ def _set_attributes(obj: Any, values: dict[str, Any], consume: bool = False) -> 
 
 
 # ---- wrappers ------------------------------------------------------------------------------
-def _wrapper_chain(env: gym.Env) -> list[gym.Env]:
+def wrapper_chain(env: gym.Env) -> list[gym.Env]:
+    """The wrappers around ``env``'s core env, outermost first."""
     chain = []
     while isinstance(env, gym.Wrapper):
         chain.append(env)
@@ -164,7 +156,7 @@ def _wrapper_state(wrapper: gym.Wrapper) -> dict[str, Any]:
 
     if isinstance(wrapper, RewardChannels):
         return {
-            "_obs": _copy_obs(wrapper._obs),
+            "_obs": copy_obs(wrapper._obs),
             "_sums": dict(wrapper._sums),
             "_metric_acc": dict(wrapper._metric_acc),
             "_length": int(wrapper._length),
@@ -178,7 +170,8 @@ def _wrapper_state(wrapper: gym.Wrapper) -> dict[str, Any]:
     return _plain_attributes(wrapper, _WRAPPER_SKIP)
 
 
-def _copy_obs(obs: Any) -> Any:
+def copy_obs(obs: Any) -> Any:
+    """A copy of an observation that later steps cannot change."""
     return obs.copy() if isinstance(obs, np.ndarray) else copy.deepcopy(obs)
 
 
@@ -190,7 +183,7 @@ def _restore_wrapper(wrapper: gym.Wrapper, state: dict[str, Any], consume: bool)
             wrapper._obs, wrapper._sums = state["_obs"], state["_sums"]
             wrapper._metric_acc = state["_metric_acc"]
         else:
-            wrapper._obs = _copy_obs(state["_obs"])
+            wrapper._obs = copy_obs(state["_obs"])
             wrapper._sums = dict(state["_sums"])
             wrapper._metric_acc = dict(state["_metric_acc"])
         wrapper._length = state["_length"]
@@ -360,7 +353,7 @@ def snapshot(env: gym.Env) -> dict[str, Any]:
             "supports classic control, highway-env and MuJoCo envs, or envs whose class defines "
             "rq_snapshot() and rq_restore(state)"
         )
-    chain = _wrapper_chain(env)
+    chain = wrapper_chain(env)
     return {
         "family": family,
         "core_type": type(core),
@@ -377,7 +370,7 @@ def restore(env: gym.Env, state: dict[str, Any], consume: bool = False) -> None:
     ``consume=True`` moves the snapshot's objects into ``env`` instead of copying them: faster,
     but the snapshot is used up and must not be restored again (nor read).
     """
-    chain = _wrapper_chain(env)
+    chain = wrapper_chain(env)
     core = env.unwrapped
     if type(core) is not state["core_type"] or [type(w) for w in chain] != state["wrapper_types"]:
         raise RQError(
@@ -389,76 +382,3 @@ def restore(env: gym.Env, state: dict[str, Any], consume: bool = False) -> None:
     _core_restore(core, state["family"], state["core"], consume)
     if state["rng"] is not None:
         _restore_rng(core, state["rng"], consume)
-
-
-# ---- unobserved steps ------------------------------------------------------------------------
-def _expression_names(source: str) -> set[str]:
-    return {n.id for n in ast.walk(ast.parse(source, mode="eval")) if isinstance(n, ast.Name)}
-
-
-def unobserved_steps_problem(env: gym.Env) -> str | None:
-    """Why :func:`step_unobserved` may not skip ``env``'s observations, or None when it may.
-
-    Skipping is only done for highway-env (elsewhere observations are cheap and
-    ``step_unobserved`` steps normally, so the answer is None). For highway-env the
-    observation is skipped only when nothing reads it: the reward-channel wrapper's task
-    must compute highway's own features (they read ``env.vehicle``, not observations) and
-    the add-on must be absent or a YAML expression naming neither ``obs`` nor ``next_obs``
-    (a Python add-on may read them, so it is refused).
-    """
-    from rqcli.channels import RewardChannels
-
-    if env_family(env) != "highway":
-        return None
-    channels = [w for w in _wrapper_chain(env) if isinstance(w, RewardChannels)]
-    if not channels:
-        return "no RewardChannels wrapper: the add-on reward cannot be checked"
-    from rqcli.tasks import highway as highway_tasks
-
-    for w in channels:
-        if w.task.features is not highway_tasks._features:
-            return f"task '{w.task.name}' computes its own features, which may read observations"
-        addon = w.addon
-        if addon is None:
-            continue
-        if addon.kind != "yaml" or not addon.expression:
-            return f"add-on '{addon.name}' is Python code, which may read obs / next_obs"
-        used = _expression_names(addon.expression) & {"obs", "next_obs"}
-        if used:
-            return f"add-on '{addon.name}' reads {', '.join(sorted(used))}"
-    return None
-
-
-def _none_observation() -> None:
-    return None
-
-
-def step_unobserved(env: gym.Env, action: Any):
-    """``env.step(action)``, without building the observation where that is costly and safe.
-
-    highway-env: ``observation_type.observe()`` is bypassed for this step and the returned
-    ``obs`` is None (and the reward-channel wrapper keeps None as its last observation); the
-    state, RNG, rewards and info are those of a normal step. Check
-    :func:`unobserved_steps_problem` first (the planner does, once per search). Other
-    families, and a gymnasium env checker that has not yet checked its first steps, step
-    normally.
-    """
-    if env_family(env) != "highway" or not _checkers_done(env):
-        return env.step(action)
-    obs_type = env.unwrapped.observation_type
-    if "observe" in vars(obs_type):
-        return env.step(action)
-    obs_type.observe = _none_observation  # shadows the method for this one step
-    try:
-        return env.step(action)
-    finally:
-        del obs_type.observe
-
-
-def _checkers_done(env: gym.Env) -> bool:
-    for w in _wrapper_chain(env):
-        if isinstance(w, gym.wrappers.PassiveEnvChecker) and not (
-            w.checked_step and getattr(w, "checked_data_reuse", True)
-        ):
-            return False
-    return True

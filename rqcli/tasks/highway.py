@@ -64,7 +64,7 @@ def _features(env, obs, action, next_obs, env_reward, info):
 
 
 def _basic(f, env_reward):
-    # r = (1 + 0.4 s - 0.5 [crashed]) * [on road]   (appendix eqs. 32-34, tasks.md)
+    # r = (1 + 0.4 s - 0.5 [crashed]) * [on road]   (appendix eqs. 32-34, docs/tasks.md "Highway")
     return (1.0 + 0.4 * f["speed_score"] - 0.5 * f["crashed"]) * f["on_road"]
 
 

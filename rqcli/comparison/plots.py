@@ -1,6 +1,6 @@
 """Pictures of a method comparison (``rq compare``) as PNG files (matplotlib, Agg canvas).
 
-All three take the ``results.json`` dict that :func:`rqcli.compare.compare` writes (or its
+All three take the ``results.json`` dict that :func:`rqcli.comparison.compare` writes (or its
 pieces) and write one file atomically:
 
 - :func:`bars_plot`: one panel per column of the results table (success rate, basic return,

@@ -1,0 +1,139 @@
+"""The ``rq`` application: the typer app, the options several commands share, output helpers
+and ``main`` (warnings to stderr, exit codes: 2 with one line for bad input, 130 on Ctrl-C)."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+from rqcli.errors import RQError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="rq: customize a trained policy to an add-on reward with residual Q-learning.",
+    pretty_exceptions_enable=False,
+)
+addon_app = typer.Typer(no_args_is_help=True, help="Inspect add-on reward files.")
+app.add_typer(addon_app, name="addon")
+console = Console()
+err_console = Console(stderr=True)
+
+# Options shared by the training commands (train-prior, customize, compare).
+HpOption = Annotated[
+    list[str] | None,
+    typer.Option("--hp", help="Override a hyperparameter: key=value (repeatable)."),
+]
+ConfigOption = Annotated[Path | None, typer.Option(help="YAML file of hyperparameters.")]
+CheckpointOption = Annotated[
+    int | None, typer.Option(help="Save model + replay buffer every N steps.")
+]
+EvalEpisodesOption = Annotated[
+    int, typer.Option(help="Episodes of the final evaluation in metrics.json.")
+]
+MetricsJsonOption = Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")]
+# Options shared by the commands that evaluate (eval, plan).
+EvalOutOption = Annotated[
+    Path | None, typer.Option(help="Write metrics.json and episodes.csv here.")
+]
+JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
+
+
+def _version(value: bool) -> None:
+    if value:
+        from rqcli import __version__
+
+        console.print(f"rq {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks on errors.")] = False,
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", help="Print rq's version and exit.", is_eager=True, callback=_version
+        ),
+    ] = False,
+) -> None:
+    """rq: customize a trained policy to an add-on reward with residual Q-learning."""
+
+
+def print_json(obj) -> None:
+    sys.stdout.write(json.dumps(obj, indent=2, default=float) + "\n")
+
+
+def number_or_word(value: str | None, flag: str, words: tuple[str, ...] = ("auto",)):
+    """Parse a flag that is a number or one of ``words`` (e.g. ``auto``); None stays None."""
+    if value is None or value in words:
+        return value
+    try:
+        return float(value)
+    except ValueError:
+        choices = " or ".join(f"'{w}'" for w in words)
+        raise RQError(f"{flag} must be a number or {choices}, got '{value}'") from None
+
+
+def _usage_exceptions() -> tuple[tuple[type, ...], tuple[type, ...]]:
+    """(usage errors, aborts) of the click that typer runs: its bundled copy, or click itself."""
+    usage: list[type] = []
+    aborts: list[type] = []
+    for name in ("typer._click.exceptions", "click.exceptions"):
+        try:
+            mod = __import__(name, fromlist=["ClickException"])
+        except ImportError:
+            continue
+        usage.append(mod.ClickException)
+        if hasattr(mod, "Abort"):
+            aborts.append(mod.Abort)
+    if hasattr(typer, "Abort"):
+        aborts.append(typer.Abort)
+    return tuple(usage), tuple(aborts)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    err_console.print(
+        f"[yellow]warning:[/] {escape(str(message))}", highlight=False, soft_wrap=True
+    )
+
+
+def main() -> None:
+    import warnings
+
+    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo rendering (before mujoco loads)
+    from rqcli.runtime import configure_torch
+
+    configure_torch()
+    warnings.showwarning = _show_warning  # one line on stderr: --json keeps stdout pure JSON
+    debug = "--debug" in sys.argv
+    usage_errors, aborts = _usage_exceptions()
+    try:
+        code = app(standalone_mode=False)  # typer.Exit(n) comes back as n here
+    except RQError as exc:
+        if debug:
+            raise
+        err_console.print(f"[red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+        sys.exit(exc.exit_code)
+    except (typer.Exit, SystemExit) as exc:
+        sys.exit(getattr(exc, "exit_code", getattr(exc, "code", 0)))
+    except KeyboardInterrupt:
+        err_console.print("interrupted")
+        sys.exit(130)
+    except usage_errors as exc:  # usage errors: click's own one-line message, exit 2
+        if debug:
+            raise
+        exc.show()
+        sys.exit(2)
+    except aborts:
+        sys.exit(1)
+    if isinstance(code, int) and code:
+        sys.exit(code)

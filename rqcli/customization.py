@@ -1,0 +1,288 @@
+"""``rq customize``: residual Q-learning on any SB3 prior, trained on the add-on channel only.
+
+Discrete actions -> :class:`~rqcli.algos.residual_dqn.ResidualSoftDQN`; continuous ->
+:class:`~rqcli.algos.residual_sac.ResidualSAC`. Defaults: appendix Table 4 (``residual.yml``)
+for omega', alpha_hat and the warm start; every other hyperparameter is the prior's (its run
+directory's ``config.yaml`` when it was trained by ``rq``, else the task's entry for the
+algorithm family in ``rqcli/hyperparams``).
+
+Prior-term scale and ``--omega-prime auto|prior``: :mod:`rqcli.omega`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from rqcli.addons import AddOn, load_addon
+from rqcli.channels import make_vec_env
+from rqcli.config import algo_kwargs, resolve_hyperparams, schedule_specs, yaml_safe
+from rqcli.errors import RQError
+from rqcli.inputs import infer_task
+from rqcli.omega import parse_alpha_hat, resolve_omega_prime, warn_scale
+from rqcli.priors import PriorPolicy
+from rqcli.runs import new_run_dir, write_metrics, write_run_files
+from rqcli.runtime import configure_torch
+from rqcli.serialization import file_hash, load_prior
+from rqcli.tasks import Task
+from rqcli.training import RunResult, _learn, check_timesteps
+
+DQN_FAMILY = {"soft-dqn", "dqn", "residual-dqn"}
+SAC_FAMILY = {"sac", "residual-sac"}
+_DROP_FROM_PRIOR = {"alpha", "ent_coef", "n_envs", "n_timesteps", "eval_freq"}
+
+
+def prior_run_hyperparams(prior_path: Path) -> tuple[str | None, dict]:
+    cfg = prior_path.parent / "config.yaml"
+    if not cfg.exists():
+        return None, {}
+    import yaml
+
+    data = yaml.safe_load(cfg.read_text()) or {}
+    algo = data.get("algo")
+    hp = data.get("hyperparams") or data.get("generator_hyperparams") or {}
+    return algo, dict(hp)
+
+
+@dataclass
+class CustomizeSettings:
+    """What a customization run does besides which prior, add-on and task (all optional).
+
+    :param method: ``residual`` (residual Q-learning), a baseline of appendix F (``greedy``,
+        ``kl-reward``, ``likelihood-reward``) or ``full`` (RL from scratch on ``omega r + r_R``)
+    :param omega_prime: weight of the prior's log pi: a number, ``auto`` or ``prior``
+        (:func:`rqcli.omega.resolve_omega_prime`); None: ``residual.yml`` (appendix Table 4)
+    :param alpha_hat: temperature of the customized policy (a number; ``auto`` for residual SAC)
+    :param timesteps: env steps to train (None: the prior run's budget, else the task's)
+    :param seed: random seed of the run (envs, networks, exploration)
+    :param hp: hyperparameter overrides (``["key=value", ...]`` or a dict)
+    :param config_file: a YAML file of hyperparameters (applied before ``hp``)
+    :param prior_temperature: Boltzmann temperature for a plain DQN prior (log_softmax(Q / T))
+    :param prior_std: Gaussian std (normalized action units) for a deterministic TD3/DDPG prior
+    :param warmstart_steps: residual SAC: env steps during which omega' is scaled up
+    :param warmstart_scale: residual SAC: the factor on omega' during the warm start
+    :param checkpoint_every: save model + replay buffer every N env steps (resumable)
+    :param eval_episodes: episodes of the final evaluation written to metrics.json
+    :param omega: ``full`` only: the weight of the basic reward r
+    """
+
+    method: str = "residual"
+    omega_prime: float | str | None = None
+    alpha_hat: float | str | None = None
+    timesteps: int | None = None
+    seed: int = 0
+    hp: list[str] | dict | None = None
+    config_file: str | Path | None = None
+    prior_temperature: float | None = None
+    prior_std: float | None = None
+    warmstart_steps: int | None = None
+    warmstart_scale: float | None = None
+    checkpoint_every: int | None = None
+    eval_episodes: int = 20
+    omega: float = 1.0
+
+    @classmethod
+    def build(cls, settings: CustomizeSettings | None, overrides: dict[str, Any]):
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(overrides) - known)
+        if unknown:
+            raise RQError(
+                f"unknown customize setting(s) {unknown}; known: {', '.join(sorted(known))}"
+            )
+        return replace(settings or cls(), **overrides)
+
+
+def customize(
+    prior: str | Path | PriorPolicy,
+    addon: str | Path | AddOn,
+    task: str | Task | None = None,
+    settings: CustomizeSettings | None = None,
+    *,
+    out: str | Path | None = None,
+    runs_root: str | Path = "runs",
+    progress: bool = True,
+    command: list[str] | None = None,
+    on_scale=None,
+    **overrides,
+) -> RunResult:
+    """Customize ``prior`` to ``addon`` by residual Q-learning; returns the run directory.
+
+    ``prior``: a zip path or a loaded :class:`~rqcli.priors.PriorPolicy`; ``addon``: a file or
+    a loaded :class:`~rqcli.addons.AddOn`; ``task``: a name, a Task, or None (the prior run's,
+    else the add-on's). Settings: a :class:`CustomizeSettings` and/or its fields as keywords
+    (``customize(p, a, seed=1, timesteps=50_000)``). ``on_scale(scale)`` receives the measured
+    prior-term scale before training; a badly balanced one is also warned about
+    (:func:`rqcli.omega.warn_scale`).
+    """
+    from rqcli.algos import METHOD_ALGOS
+
+    s = CustomizeSettings.build(settings, overrides)
+    configure_torch()
+    if s.method not in METHOD_ALGOS:
+        raise RQError(f"unknown method '{s.method}'; choose one of {', '.join(METHOD_ALGOS)}")
+    prior_path = Path(prior.source) if isinstance(prior, PriorPolicy) else Path(prior)
+    if not prior_path.is_file():
+        raise RQError(f"prior not found: {prior_path}")
+    if not isinstance(task, Task):
+        addon_hint = addon.path if isinstance(addon, AddOn) else addon
+        task = infer_task(prior_path, addon_hint, task)
+    check_timesteps(s.timesteps, s.checkpoint_every)
+    addon_obj = addon if isinstance(addon, AddOn) else load_addon(addon, task)
+    prior_obj = (
+        prior
+        if isinstance(prior, PriorPolicy)
+        else load_prior(prior_path, task, temperature=s.prior_temperature, std=s.prior_std)
+    )
+    discrete = prior_obj.discrete
+    method = s.method
+    algo = METHOD_ALGOS[method][0 if discrete else 1]
+    channel = "total" if method == "full" else "addon"
+    family = "soft-dqn" if discrete else "sac"
+
+    # hyperparameters: the prior's own (same family) or the task's entry for the family, then Table 4
+    prior_algo, prior_hp = prior_run_hyperparams(prior_path)
+    same_family = prior_algo in (DQN_FAMILY if discrete else SAC_FAMILY)
+    base = prior_hp if same_family and prior_hp else resolve_hyperparams(family, task.name)
+    hp_all = {k: v for k, v in base.items() if k not in _DROP_FROM_PRIOR}
+    hp_all["n_timesteps"] = base.get("n_timesteps", 1e5)
+    hp_all.update(resolve_hyperparams("residual", task.name))
+    hp_all.update(resolve_hyperparams("__none__", task.name, s.config_file, s.hp))
+    for key in ("omega_prime", "alpha_hat", "warmstart_steps", "warmstart_scale"):
+        if getattr(s, key) is not None:
+            hp_all[key] = getattr(s, key)
+    a_hat = parse_alpha_hat(hp_all.get("alpha_hat", 1.0), discrete)
+    scale = resolve_omega_prime(
+        hp_all.get("omega_prime", 1.0), prior_obj, task, addon_obj, a_hat, seed=s.seed
+    )
+    warn_scale(scale)
+    if on_scale is not None:
+        on_scale(scale)
+    hp_all["omega_prime"] = scale.omega_prime
+    total = int(s.timesteps if s.timesteps is not None else hp_all.get("n_timesteps", 1e5))
+    hp_all["n_timesteps"] = total
+
+    run_dir = Path(out) if out else new_run_dir(runs_root, task.name, algo, s.seed)
+    if out and (run_dir / "model.zip").exists():
+        raise RQError(
+            f"{run_dir} already holds a model.zip; choose another --out or use --resume {run_dir}"
+        )
+    config = {
+        "kind": "customized",
+        "method": method,
+        "task": task.name,
+        "env_id": task.env_id,
+        "algo": algo,
+        "seed": s.seed,
+        "timesteps": total,
+        "channel": channel,
+        "omega": s.omega if method == "full" else None,
+        "prior": str(prior_path),
+        "prior_sha256": file_hash(prior_path),
+        "prior_algo": prior_obj.algo,
+        "prior_temperature": getattr(prior_obj, "temperature", None) if discrete else None,
+        "prior_std": s.prior_std,
+        "addon": str(addon_obj.path),
+        "addon_definition": addon_obj.describe(),
+        "hyperparams_from": "prior run"
+        if same_family and prior_hp
+        else f"{family}.yml[{task.name}]",
+        "hyperparams": yaml_safe(hp_all),
+        "prior_scale": scale.as_dict(),
+        "checkpoint_every": s.checkpoint_every,
+    }
+    write_run_files(run_dir, config, command)
+    model = build_model(
+        algo, task, addon_obj, prior_obj, hp_all, s.seed, run_dir, channel=channel, omega=s.omega
+    )
+    result = _learn(
+        model,
+        run_dir,
+        task,
+        total,
+        s.seed,
+        algo,
+        progress,
+        s.checkpoint_every,
+        s.eval_episodes,
+        reset=True,
+        curve=None,
+        addon=addon_obj,
+        channel=channel,
+        best_model=False,
+    )
+    result.metrics["prior_scale"] = scale.as_dict()
+    write_metrics(run_dir, result.metrics)
+    return result
+
+
+def build_model(
+    algo: str,
+    task: Task,
+    addon: AddOn,
+    prior: PriorPolicy,
+    hp: dict,
+    seed: int,
+    run_dir: Path | None,
+    channel: str = "addon",
+    omega: float = 1.0,
+):
+    """The SB3 model of a customization method: residual, a baseline, or ``full`` (no prior)."""
+
+    n_envs = int(hp.get("n_envs", 1))
+    env = make_vec_env(
+        task,
+        addon,
+        channel=channel,
+        n_envs=n_envs,
+        seed=seed,
+        omega=omega,
+        subprocess=task.family == "highway",
+    )
+    action_dim = env.action_space.shape[0] if isinstance(env.action_space, gym.spaces.Box) else None
+    special = {"omega_prime", "alpha_hat", "warmstart_steps", "warmstart_scale"}
+    kwargs = algo_kwargs({k: v for k, v in hp.items() if k not in special}, action_dim)
+    kwargs.update(seed=seed, device="cpu", tensorboard_log=str(run_dir / "tb") if run_dir else None)
+    policy = hp.get("policy", "MlpPolicy")
+    w, a_hat = hp["omega_prime"], hp.get("alpha_hat", 1.0)
+    model = _construct(algo, policy, env, prior, w, a_hat, hp, kwargs)
+    model.rq_schedules = schedule_specs(hp)  # rebuilt from text on load (zips are never unpickled)
+    return model
+
+
+def _construct(algo, policy, env, prior, w, a_hat, hp, kwargs):
+    from stable_baselines3 import SAC
+
+    from rqcli.algos import ALGOS
+    from rqcli.algos.residual_dqn import ResidualSoftDQN
+    from rqcli.algos.residual_sac import ResidualSAC
+    from rqcli.algos.soft_dqn import SoftDQN
+
+    try:
+        if algo == "residual-dqn":
+            return ResidualSoftDQN(
+                policy, env, prior=prior, omega_prime=w, alpha_hat=float(a_hat), **kwargs
+            )
+        if algo == "residual-sac":
+            return ResidualSAC(
+                policy,
+                env,
+                prior=prior,
+                omega_prime=w,
+                alpha_hat=a_hat,
+                warmstart_steps=int(hp.get("warmstart_steps", 0)),
+                warmstart_scale=float(hp.get("warmstart_scale", 1.0)),
+                **kwargs,
+            )
+        if algo == "soft-dqn":
+            return SoftDQN(policy, env, alpha=float(a_hat), **kwargs)
+        if algo == "sac":
+            return SAC(policy, env, ent_coef=a_hat, **kwargs)
+        cls = ALGOS[algo]
+        if algo.endswith("-dqn"):
+            return cls(policy, env, prior=prior, omega_prime=w, alpha_hat=float(a_hat), **kwargs)
+        return cls(policy, env, prior=prior, omega_prime=w, alpha_hat=a_hat, **kwargs)
+    except TypeError as exc:
+        raise RQError(f"bad hyperparameter for {algo}: {exc}") from None

@@ -1,0 +1,238 @@
+"""omega', the weight of the prior's log pi: one resolver for customize, compare and plan.
+
+The customized policy is pi_hat ∝ exp((Q_R + omega' log pi) / alpha_hat) (docs/method.md,
+"The prior-term scale").
+``resolve_omega_prime`` turns what a user gives (a number, ``auto`` or ``prior``) into a
+number and measures the prior-term scale that goes with it.
+
+Prior-term scale. The customized policy is pi_hat ∝ exp((Q_R + omega' log pi) / alpha_hat);
+equivalently it maximizes the return of ``r_R + omega' log pi`` (appendix F.3). Before
+training we measure on states visited by the prior:
+
+- ``prior_gap``: median over states of ``log pi(best|s) - mean_{a != best} log pi(a|s)``
+  (continuous: the prior's mode against uniform actions in [-1, 1]);
+- ``addon_range``: the 5-95 % range of the per-step add-on reward on those rollouts
+  (prior actions mixed with 30 % uniform actions, so alternatives are seen).
+
+``ratio = omega' * prior_gap / addon_range``. Above 10 the prior term dominates any add-on
+signal and customization will barely move the policy: we warn. Below 0.3 the add-on outweighs
+what the prior knows of the basic task and the policy may give it up: we warn too (measured on
+parking at a tenth of the paper's budget: ratio 0.16 lost the basic task, 21.5 % success vs the
+prior's 100 %; ratio 1 kept it; benchmarks/results/reproduce-parking*.md). ``--omega-prime auto`` picks
+``omega' = AUTO_RATIO * addon_range / prior_gap`` (capped at alpha_hat), i.e. the prior's
+preference between actions is worth ``AUTO_RATIO`` (= 1) step of the add-on's range. Measured
+(benchmarks/results/customize.md, plain SB3 PPO CartPole prior, "hold x = +1"): at ratio 134
+and 13.4 the policy did not move (mean x 0.03); at ratio 1.34 it did (mean x 0.71), at a cost
+in basic return (83 vs the prior's 407).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from rqcli.addons import AddOn
+from rqcli.channels import make_env
+from rqcli.errors import RQError
+from rqcli.priors import PriorPolicy
+from rqcli.tasks import Task
+
+AUTO_RATIO = 1.0
+WARN_RATIO = 10.0
+WEAK_RATIO = 0.3
+
+
+@dataclass
+class PriorScale:
+    prior_gap: float
+    addon_range: float
+    omega_prime: float
+    ratio: float
+    states: int
+    auto: bool
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "prior_gap": self.prior_gap,
+            "addon_range": self.addon_range,
+            "omega_prime": self.omega_prime,
+            "prior_term": self.omega_prime * self.prior_gap,
+            "ratio": self.ratio,
+            "states": self.states,
+            "auto": self.auto,
+            "auto_ratio": AUTO_RATIO,
+            "warn_ratio": WARN_RATIO,
+            "weak_ratio": WEAK_RATIO,
+        }
+
+    @property
+    def dominated(self) -> bool:
+        """The prior term swamps the add-on: customization will barely move the policy."""
+        return self.ratio > WARN_RATIO
+
+    @property
+    def weak(self) -> bool:
+        """The add-on swamps the prior term: the basic task may be given up."""
+        return self.ratio < WEAK_RATIO
+
+
+def measure_prior_scale(
+    prior: PriorPolicy,
+    task: Task,
+    addon: AddOn,
+    omega_prime: float | str,
+    alpha_hat: float | str,
+    steps: int = 1000,
+    seed: int = 0,
+) -> PriorScale:
+    """Sample states with the prior (30 % uniform actions) and compare omega' log pi to r_R."""
+    env = make_env(task, addon, channel="addon", monitor=False)
+    rng = np.random.default_rng(seed)
+    env.action_space.seed(seed)
+    obs, _ = env.reset(seed=seed)
+    states, addons = [], []
+    steps = min(steps, 200) if task.family == "highway" else steps
+    for _ in range(steps):
+        states.append(np.asarray(obs))
+        if rng.random() < 0.3:
+            action = env.action_space.sample()
+        else:
+            action, _ = prior.predict(np.asarray(obs)[None], deterministic=False)
+            action = action[0]
+        obs, r, term, trunc, _ = env.step(action)
+        addons.append(float(r))
+        if term or trunc:
+            obs, _ = env.reset()
+    env.close()
+    batch = np.stack(states).astype(np.float32)
+    gap = _prior_gap(prior, batch, rng)
+    lo, hi = np.percentile(addons, [5, 95])
+    addon_range = float(hi - lo) if hi > lo else float(np.max(np.abs(addons)) or 1.0)
+    auto = omega_prime == "auto"
+    if auto:
+        cap = float(alpha_hat) if not isinstance(alpha_hat, str) else 1.0
+        w = float(np.clip(AUTO_RATIO * addon_range / max(gap, 1e-8), 1e-4, cap))
+    else:
+        w = float(omega_prime)
+    return PriorScale(
+        prior_gap=gap,
+        addon_range=addon_range,
+        omega_prime=w,
+        ratio=w * gap / max(addon_range, 1e-12),
+        states=len(states),
+        auto=auto,
+    )
+
+
+def _prior_gap(prior: PriorPolicy, batch: np.ndarray, rng: np.random.Generator) -> float:
+    with th.no_grad():
+        if prior.discrete:
+            lp = prior.log_prob_all(batch).cpu().numpy()
+            best = lp.max(axis=1)
+            n = lp.shape[1]
+            others = (lp.sum(axis=1) - best) / max(n - 1, 1)
+            return float(np.median(best - others))
+        mode, _ = prior.predict(batch, deterministic=True)
+        low, high = prior.action_space.low, prior.action_space.high
+        mode_n = np.clip(2.0 * (mode - low) / (high - low) - 1.0, -1, 1).astype(np.float32)
+        lp_mode = prior.log_prob(batch, mode_n).cpu().numpy()
+        k = 16
+        dim = mode_n.shape[1]
+        uni = rng.uniform(-1, 1, size=(k, len(batch), dim)).astype(np.float32)
+        lp_uni = np.stack([prior.log_prob(batch, uni[i]).cpu().numpy() for i in range(k)])
+        return float(np.median(lp_mode - lp_uni.mean(axis=0)))
+
+
+def parse_alpha_hat(value: Any, discrete: bool) -> float | str:
+    """alpha_hat as given (a number > 0, or ``auto`` for residual SAC) -> float | "auto"."""
+    if value == "auto":
+        if discrete:
+            raise RQError(
+                "--alpha-hat auto is only available for continuous actions (residual SAC)"
+            )
+        return "auto"
+    try:
+        a = float(value)
+    except (TypeError, ValueError):
+        raise RQError(f"--alpha-hat must be a positive number or 'auto', got {value!r}") from None
+    if not math.isfinite(a) or a <= 0:
+        raise RQError(f"--alpha-hat must be a finite number > 0 or 'auto', got {value!r}")
+    return a
+
+
+def resolve_omega_prime(
+    value: Any,
+    prior: PriorPolicy,
+    task: Task,
+    addon: AddOn,
+    alpha_hat: float | str,
+    seed: int = 0,
+) -> PriorScale:
+    """omega' as given (number, ``auto`` or ``prior``) -> a number, with its measured scale.
+
+    ``prior``: omega' = omega * alpha with omega = 1, i.e. the prior's own entropy temperature
+    (soft-DQN ``alpha``, SAC ``ent_coef``); ``auto``: the ratio rule above. The returned
+    :class:`PriorScale` carries the number (``.omega_prime``) and the ratio.
+    """
+    w: Any = value
+    if w == "prior":
+        w = prior.entropy_temperature()
+        if w is None:
+            raise RQError(
+                f"--omega-prime prior needs a prior trained with an entropy temperature "
+                f"(soft-DQN or SAC); this {prior.algo} prior has none: give a number or 'auto'"
+            )
+    if w != "auto":
+        try:
+            w = float(w)
+        except (TypeError, ValueError):
+            raise RQError(
+                f"--omega-prime must be a positive number, 'auto' or 'prior', got {value!r}"
+            ) from None
+        if not math.isfinite(w) or w <= 0:
+            raise RQError(
+                f"--omega-prime must be a finite number > 0 (it weighs the prior's log pi), got {value!r}"
+            )
+    return measure_prior_scale(prior, task, addon, w, alpha_hat, seed=seed)
+
+
+def scale_summary(scale: PriorScale) -> str:
+    """One line: the prior term against the add-on's per-step range."""
+    return (
+        f"prior term omega' * gap = {scale.omega_prime:.4g} x {scale.prior_gap:.3g} = "
+        f"{scale.omega_prime * scale.prior_gap:.3g} nats vs add-on range {scale.addon_range:.3g} "
+        f"per step (ratio {scale.ratio:.2g}){' [auto omega]' if scale.auto else ''}"
+    )
+
+
+def scale_warning(scale: PriorScale) -> str | None:
+    """A plain-words warning when one term swamps the other, else None."""
+    if scale.dominated:
+        hint = "a smaller --omega-prime" if scale.auto else "--omega-prime auto (or smaller)"
+        return (
+            f"the prior term is {scale.ratio:.0f}x the add-on's per-step range: customization "
+            f"will barely move the policy; try {hint}"
+        )
+    if scale.weak:
+        hint = "a larger --omega-prime" if scale.auto else "--omega-prime auto (or larger)"
+        return (
+            f"the add-on's per-step range is {1 / max(scale.ratio, 1e-12):.0f}x the prior term: "
+            f"the policy may give up the task; try {hint}"
+        )
+    return None
+
+
+def warn_scale(scale: PriorScale) -> None:
+    """Emit :func:`scale_warning` through ``warnings`` (the CLI shows it on stderr)."""
+    message = scale_warning(scale)
+    if message:
+        warnings.warn(message, PriorScaleWarning, stacklevel=3)
+
+
+class PriorScaleWarning(UserWarning):
+    """The prior term and the add-on are badly balanced (see :func:`scale_warning`)."""

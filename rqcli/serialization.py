@@ -1,0 +1,201 @@
+"""Loading saved policies: the one place where a zip (or a stats file) becomes a model.
+
+A model zip and a ``vecnormalize.pkl`` are **data**: nothing in them is ever unpickled.
+
+- The zip's ``data`` entry is JSON. SB3 stores objects it cannot write as JSON (spaces,
+  schedules, classes) as base64 cloudpickles tagged ``:serialized:``. For every such entry we
+  hand SB3's ``load(..., custom_objects=...)`` a replacement built from the entry's readable
+  metadata (:func:`safe_replacements`), so SB3 never deserializes one: spaces from the task
+  (or from the JSON bounds), schedules as constants (``_setup_model`` rebuilds them), classes
+  by name from a whitelist, other entries dropped. Weights are read by SB3 with
+  ``torch.load(weights_only=True)``. The same mechanism loads zips of older SB3/gym versions,
+  whose pickles cannot be unpickled on today's stack.
+- ``vecnormalize.pkl`` is read by a restricted unpickler that builds only numpy arrays and
+  plain attribute bags (:func:`read_vecnormalize`).
+- A customized zip carries its prior (``rq_prior.zip``); its recorded sha256 is checked before
+  the prior is restored (:func:`attach_embedded_prior`).
+
+``trust=True`` (``--trust-zip``) falls back to SB3's full load, which runs the zip's pickles.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import io
+import zipfile
+from pathlib import Path
+
+from rqcli.algos import ALGOS, PriorCarrier
+from rqcli.algos.prior_carrier import read_embedded_prior
+from rqcli.errors import RQError
+from rqcli.normalization import ObsNormalizer
+from rqcli.priors import PriorPolicy
+from rqcli.vecnormalize import find_vecnormalize, read_vecnormalize
+from rqcli.zipdata import (
+    check_spaces,
+    detect_algo,
+    file_hash,
+    read_zip_data,
+    safe_replacements,
+)
+
+__all__ = [
+    "attach_embedded_prior",
+    "check_spaces",
+    "detect_algo",
+    "file_hash",
+    "find_vecnormalize",
+    "load_model",
+    "load_prior",
+    "prior_from_bytes",
+    "read_vecnormalize",
+    "read_zip_data",
+    "safe_replacements",
+]
+
+
+# ---- models ----------------------------------------------------------------------------------
+def load_model(
+    path: str | Path,
+    task=None,
+    algo: str | None = None,
+    device: str = "cpu",
+    env=None,
+    trust: bool = False,
+    **load_kwargs,
+):
+    """Load any zip rq or SB3 produced, without unpickling anything (``trust`` opts out).
+
+    ``task`` (a Task) checks the saved spaces and supplies them; without it they are rebuilt
+    from the zip's JSON. A model that carries a prior gets it back (hash-checked).
+    """
+    data = read_zip_data(path)
+    name = algo or detect_algo(data)
+    if name not in ALGOS:
+        raise RQError(f"unknown algorithm '{name}' in {path}; known: {', '.join(ALGOS)}")
+    cls = ALGOS[name]
+    obs_space = act_space = None
+    if task is not None:
+        obs_space, act_space = task.spaces()
+        check_spaces(data, obs_space, act_space, path)
+    custom = (
+        {"observation_space": obs_space, "action_space": act_space}
+        if trust and obs_space is not None
+        else None
+    )
+    if not trust:
+        custom = safe_replacements(data, cls, obs_space, act_space, path)
+    try:
+        model = cls.load(path, env=env, device=device, custom_objects=custom, **load_kwargs)
+    except RQError:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        if task is None:
+            raise RQError(f"cannot load {path} as {name}: {type(exc).__name__}: {exc}") from None
+        try:  # e.g. an optimizer state saved by another torch/SB3: the policy weights are enough
+            model = load_policy_weights(cls, path, task, custom or {}, device)
+        except Exception:  # noqa: BLE001
+            raise RQError(f"cannot load {path} as {name}: {type(exc).__name__}: {exc}") from None
+        model.rq_weights_only = f"{type(exc).__name__}: {exc}"
+    if isinstance(model, PriorCarrier):
+        attach_embedded_prior(model, path)
+    model.rq_loaded_algo = name
+    return model
+
+
+def load_policy_weights(cls, path, task, custom: dict, device: str = "cpu"):
+    """Rebuild ``cls`` for the task's spaces and load only the policy's weights from the zip."""
+    import torch as th
+    from stable_baselines3.common.save_util import json_to_data
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    with zipfile.ZipFile(path) as zf:
+        data = json_to_data(zf.read("data").decode(), custom_objects=custom)
+        weights = th.load(io.BytesIO(zf.read("policy.pth")), map_location=device, weights_only=True)
+    env = DummyVecEnv([task.make])
+    accepted = set(inspect.signature(cls.__init__).parameters)
+    keep = {
+        k: data[k]
+        for k in ("alpha", "alpha_hat", "omega_prime", "use_sde")
+        if k in data and k in accepted
+    }
+    model = cls(
+        "MlpPolicy", env, device=device, policy_kwargs=data.get("policy_kwargs") or {}, **keep
+    )
+    model.policy.load_state_dict(weights)
+    return model
+
+
+# ---- priors ----------------------------------------------------------------------------------
+def attach_embedded_prior(model, path) -> None:
+    """Restore the prior stored in ``path`` (``rq_prior.zip``) after checking its sha256."""
+    model.prior, model._prior_blob = None, None
+    found = read_embedded_prior(path)
+    if found is None:
+        return
+    blob, meta = found
+    digest = hashlib.sha256(blob).hexdigest()
+    if meta.get("sha256") != digest:
+        raise RQError(
+            f"{path}: the embedded prior's sha256 {digest[:12]}... does not match the recorded "
+            f"{str(meta.get('sha256'))[:12]}...; the file was altered, refusing to use it"
+        )
+    model.prior = prior_from_bytes(
+        blob,
+        meta["algo"],
+        temperature=meta.get("temperature"),
+        std=meta.get("std"),
+        obs_space=model.observation_space,
+        act_space=model.action_space,
+        device=str(model.device),
+        obs_norm=meta.get("obs_norm"),
+    )
+    model._prior_blob = blob
+
+
+def prior_from_bytes(
+    blob: bytes,
+    algo: str,
+    temperature=None,
+    std=None,
+    obs_space=None,
+    act_space=None,
+    device: str = "cpu",
+    obs_norm: dict | None = None,
+) -> PriorPolicy:
+    """Re-create a prior stored inside a customized zip (``obs_norm``: its VecNormalize stats)."""
+    if algo not in ALGOS:
+        raise RQError(f"embedded prior of unknown algorithm '{algo}'")
+    cls = ALGOS[algo]
+    data = read_zip_data(blob)
+    custom = safe_replacements(data, cls, obs_space, act_space, "embedded prior")
+    model = cls.load(io.BytesIO(blob), device=device, custom_objects=custom)
+    if isinstance(model, PriorCarrier):
+        attach_embedded_prior(model, io.BytesIO(blob).getvalue())
+    model.rq_loaded_algo = algo
+    norm = ObsNormalizer.from_dict(obs_norm, source="embedded") if obs_norm else None
+    return PriorPolicy(
+        model, algo, temperature=temperature, std=std, obs_norm=norm, source="embedded"
+    )
+
+
+def load_prior(
+    path: str | Path,
+    task=None,
+    temperature: float | None = None,
+    std: float | None = None,
+    algo: str | None = None,
+    trust: bool = False,
+) -> PriorPolicy:
+    """A zip on disk -> PriorPolicy (space-checked against ``task`` when given)."""
+    path = Path(path)
+    model = load_model(path, task=task, algo=algo, trust=trust)
+    return PriorPolicy(
+        model,
+        model.rq_loaded_algo,
+        temperature=temperature,
+        std=std,
+        obs_norm=read_vecnormalize(find_vecnormalize(path)),
+        source=str(path),
+    )
