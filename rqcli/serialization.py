@@ -36,6 +36,7 @@ from rqcli.zipdata import (
     check_spaces,
     detect_algo,
     file_hash,
+    policy_class,
     read_zip_data,
     safe_replacements,
 )
@@ -79,12 +80,11 @@ def load_model(
     if task is not None:
         obs_space, act_space = task.spaces()
         check_spaces(data, obs_space, act_space, path)
-    custom = (
-        {"observation_space": obs_space, "action_space": act_space}
-        if trust and obs_space is not None
-        else None
-    )
-    if not trust:
+    if trust:  # SB3's own load, pickles included; a customized zip's guarded class by name
+        custom = {"observation_space": obs_space, "action_space": act_space} if task else {}
+        if issubclass(cls, PriorCarrier):
+            custom["policy_class"] = policy_class(cls, data.get("policy_class"), path)
+    else:
         custom = safe_replacements(data, cls, obs_space, act_space, path)
     try:
         model = cls.load(path, env=env, device=device, custom_objects=custom, **load_kwargs)

@@ -218,7 +218,8 @@ def _policy_kwargs(entry: dict[str, Any], path) -> dict[str, Any]:
     return out
 
 
-def _policy_class(algo_cls: type, entry: Any, path) -> type:
+def policy_class(algo_cls: type, entry: Any, path) -> type:
+    """The policy class a zip's ``policy_class`` entry names, if ``algo_cls`` uses it."""
     allowed = {(c.__module__, c.__name__): c for c in algo_cls.policy_aliases.values()}
     name = _class_name(entry)
     if name in allowed:
@@ -275,7 +276,7 @@ def safe_replacements(
         elif key == "action_space":
             out[key] = act_space if act_space is not None else space_from_json(entry, "action")
         elif key == "policy_class":
-            out[key] = _policy_class(algo_cls, entry, path)
+            out[key] = policy_class(algo_cls, entry, path)
         elif key == "policy_kwargs":
             out[key] = _policy_kwargs(entry, path)
         elif key in ("learning_rate", "lr_schedule"):

@@ -6,6 +6,8 @@ networks' raw outputs, on a hand-built ``ReplayBufferSamples`` batch.
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import pytest
 import torch as th
@@ -627,6 +629,15 @@ def test_save_load_keeps_predictions_and_embedded_prior(
     # ... and a second save of the loaded model keeps it
     loaded.save(tmp_path / "again.zip")
     assert load_model(tmp_path / "again.zip", task).prior_hash == file_hash(prior_path)
+    # saving to a binary file object embeds the prior too (it used to be skipped silently)
+    buffer = io.BytesIO()
+    loaded.save(buffer)
+    (tmp_path / "from_buffer.zip").write_bytes(buffer.getvalue())
+    assert load_model(tmp_path / "from_buffer.zip", task).prior_hash == file_hash(prior_path)
+    # plain Class.load has no prior: using it says how to load the model instead
+    bare = cls.load(path, custom_objects={"observation_space": task.spaces()[0]})
+    with pytest.raises(RQError, match="rqcli.load_model"):
+        bare.require_prior()
 
 
 def test_embedded_td3_prior_keeps_its_std(tmp_path):

@@ -2,7 +2,6 @@
 
 import math
 
-import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
@@ -232,4 +231,5 @@ def test_monitor_outside_channels_records_the_returned_channel():
     info = infos[0]
     assert info["episode"]["r"] == pytest.approx(info["rq_episode"]["addon_return"], abs=1e-5)
     assert info["episode"]["l"] == info["rq_episode"]["length"]
-    assert isinstance(gym.spaces.Discrete(2), gym.Space)
+    # the recorded return is the add-on channel, not the basic one (far from it here)
+    assert abs(info["episode"]["r"] - info["rq_episode"]["basic_return"]) > 1.0

@@ -36,7 +36,7 @@ class GreedyDQN(PriorDQN):
     def _logits_from(self, q: th.Tensor, obs: th.Tensor) -> th.Tensor:
         lam = self.omega_prime
         # pi~ ∝ exp((Q~ + lambda log pi) / (alpha_hat + lambda))
-        return (q + lam * self.prior.log_prob_all(obs)) / (self.alpha_hat + lam)
+        return (q + lam * self.require_prior().log_prob_all(obs)) / (self.alpha_hat + lam)
 
     def action_logits(self, obs: th.Tensor) -> th.Tensor:
         return self._logits_from(self.q_net(obs), obs)

@@ -31,7 +31,7 @@ class KLRewardDQN(PriorDQN):
         # RL on r_R - beta log(pi_current(a|s) / pi(a|s)), beta = omega'
         obs, act = replay_data.observations, replay_data.actions.long().reshape(-1, 1)
         log_cur = th.log_softmax(self.q_net(obs) / self.alpha_hat, dim=1).gather(1, act)
-        log_pi = self.prior.log_prob(obs, replay_data.actions).reshape(-1, 1)
+        log_pi = self.require_prior().log_prob(obs, replay_data.actions).reshape(-1, 1)
         return super().td_target(replay_data, discounts) - self.omega_prime * (log_cur - log_pi)
 
 

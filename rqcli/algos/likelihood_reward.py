@@ -33,7 +33,11 @@ class LikelihoodRewardDQN(PriorDQN):
 
     def td_target(self, replay_data, discounts) -> th.Tensor:
         # RL on r_R + omega' log pi(a|s), soft DQN at temperature alpha_hat
-        log_pi = self.prior.log_prob(replay_data.observations, replay_data.actions).reshape(-1, 1)
+        log_pi = (
+            self.require_prior()
+            .log_prob(replay_data.observations, replay_data.actions)
+            .reshape(-1, 1)
+        )
         return super().td_target(replay_data, discounts) + self.omega_prime * log_pi
 
 

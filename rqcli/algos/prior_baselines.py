@@ -72,4 +72,8 @@ class PriorSAC(PriorCarrier, HookedSAC):
             self.set_prior(prior)
 
     def _log_pi(self, obs, actions, differentiable=False) -> th.Tensor:
-        return self.prior.log_prob(obs, actions, differentiable=differentiable).reshape(-1, 1)
+        return (
+            self.require_prior()
+            .log_prob(obs, actions, differentiable=differentiable)
+            .reshape(-1, 1)
+        )

@@ -9,6 +9,7 @@ plain ``Class.load`` has no prior and says so when it is used.
 
 from __future__ import annotations
 
+import base64
 import hashlib
 import io
 import json
@@ -59,6 +60,14 @@ class PriorCarrier:
         return [*super()._excluded_save_params(), "prior", "_prior_blob"]
 
     def save(self, path, exclude=None, include=None) -> None:
+        """SB3's zip, then: the prior embedded (hash-recorded) and the policy class guarded.
+
+        The guard: the ``policy_class`` entry's pickle is replaced by one that raises an
+        ImportError naming rq, so plain SB3 (``DQN.load``) refuses a customized zip instead of
+        loading its residual Q-network as if it were a policy (measured before the guard: return
+        35 vs 441, same action 41 % of the time). rq never unpickles it: it reads the class from
+        the entry's readable metadata (:mod:`rqcli.zipdata`), which is kept as SB3 wrote it.
+        """
         if isinstance(path, str | Path):
             path = Path(path)
             if path.suffix != ".zip":
@@ -66,21 +75,70 @@ class PriorCarrier:
         elif not (hasattr(path, "seek") and hasattr(path, "read")):
             raise RQError("a model that carries a prior saves to a path or a seekable binary file")
         super().save(path, exclude=exclude, include=include)
-        if self._prior_blob is None:
-            return
-        norm = self.prior.obs_norm
-        meta = {
-            "algo": self.prior.algo,
-            "temperature": getattr(self.prior, "temperature", None),
-            "std": self.prior.std,
-            "sha256": self.prior_hash,
-            "obs_norm": None if norm is None else norm.as_dict(),
-        }
-        if not isinstance(path, Path):
-            path.seek(0)
-        with zipfile.ZipFile(path, "a") as zf:
-            zf.writestr(EMBEDDED_PRIOR, self._prior_blob)
-            zf.writestr(EMBEDDED_PRIOR_META, json.dumps(meta))
+        extra = {}
+        if self._prior_blob is not None:
+            norm = self.prior.obs_norm
+            meta = {
+                "algo": self.prior.algo,
+                "temperature": getattr(self.prior, "temperature", None),
+                "std": self.prior.std,
+                "sha256": self.prior_hash,
+                "obs_norm": None if norm is None else norm.as_dict(),
+            }
+            extra = {EMBEDDED_PRIOR: self._prior_blob, EMBEDDED_PRIOR_META: json.dumps(meta)}
+        _rewrite_zip(path, _guard_policy_class, extra)
+
+
+def refuse_plain_load():
+    """What plain SB3 runs when it unpickles a customized zip's policy class."""
+    raise ImportError(
+        "this zip is a model customized by rq (residual Q-learning) and needs the prior embedded "
+        "in it: load it with rqcli.load_model(path) (pip install rqcli), not with SB3's .load()"
+    )
+
+
+class _PlainLoadGuard:
+    def __reduce__(self):
+        return (refuse_plain_load, ())
+
+
+def _guard_policy_class(data: dict) -> dict:
+    import cloudpickle
+
+    entry = data.get("policy_class")
+    if isinstance(entry, dict) and ":serialized:" in entry:
+        guard = base64.b64encode(cloudpickle.dumps(_PlainLoadGuard())).decode()
+        data = {**data, "policy_class": {**entry, ":serialized:": guard}}
+    return data
+
+
+def _rewrite_zip(path, edit_data, extra: dict) -> None:
+    """Rewrite a zip (a path or a seekable file) with its ``data`` JSON edited and ``extra`` added."""
+    if isinstance(path, Path):
+        raw = path.read_bytes()
+    else:
+        path.seek(0)
+        raw = path.read()
+    out = io.BytesIO()
+    with (
+        zipfile.ZipFile(io.BytesIO(raw)) as src,
+        zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst,
+    ):
+        for item in src.infolist():
+            if item.filename in extra:
+                continue
+            content = src.read(item.filename)
+            if item.filename == "data":
+                content = json.dumps(edit_data(json.loads(content)), indent=4).encode()
+            dst.writestr(item, content)
+        for name, content in extra.items():
+            dst.writestr(name, content)
+    if isinstance(path, Path):
+        path.write_bytes(out.getvalue())
+    else:
+        path.seek(0)
+        path.truncate()
+        path.write(out.getvalue())
 
 
 def read_embedded_prior(path) -> tuple[bytes, dict] | None:

@@ -20,7 +20,6 @@ from stable_baselines3.common.buffers import ReplayBuffer
 
 from rqcli.algos.prior_carrier import PriorCarrier
 from rqcli.algos.soft_dqn import SoftDQN
-from rqcli.errors import RQError
 
 
 class PriorLogProbReplayBuffer(ReplayBuffer):
@@ -119,9 +118,7 @@ class ResidualSoftDQN(PriorCarrier, SoftDQN):
         return self._prior_term(replay_data.next_observations)
 
     def _prior_term(self, obs: th.Tensor) -> th.Tensor:
-        if self.prior is None:
-            raise RQError("this residual model has no prior attached")
-        return self.omega_prime * self.prior.log_prob_all(obs)
+        return self.omega_prime * self.require_prior().log_prob_all(obs)
 
     def action_logits(self, obs: th.Tensor) -> th.Tensor:
         # pi_hat ∝ exp((Q_R + omega' log pi) / alpha_hat)

@@ -17,7 +17,6 @@ import torch as th
 
 from rqcli.algos.hooked_sac import HookedSAC
 from rqcli.algos.prior_carrier import PriorCarrier
-from rqcli.errors import RQError
 
 
 class ResidualSAC(PriorCarrier, HookedSAC):
@@ -75,8 +74,7 @@ class ResidualSAC(PriorCarrier, HookedSAC):
 
     def prepare_batch(self, replay_data) -> None:
         # One prior pass for s and s' of the batch; log pi of any action is then closed-form.
-        if self.prior is None:
-            raise RQError("this residual model has no prior attached")
+        self.require_prior()
         obs = th.cat([replay_data.observations, replay_data.next_observations])
         self._prior_now, self._prior_next = self.prior.gaussian_params(obs).split(
             len(replay_data.observations)
