@@ -11,6 +11,7 @@ Prior-term scale and ``--omega-prime auto|prior``: :mod:`rqcli.omega`.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -21,30 +22,30 @@ from rqcli.addons import AddOn, load_addon
 from rqcli.channels import make_vec_env
 from rqcli.config import algo_kwargs, resolve_hyperparams, schedule_specs, yaml_safe
 from rqcli.errors import RQError
-from rqcli.inputs import infer_task
+from rqcli.inputs import infer_task, run_config
 from rqcli.omega import parse_alpha_hat, resolve_omega_prime, warn_scale
 from rqcli.priors import PriorPolicy
 from rqcli.runs import new_run_dir, write_metrics, write_run_files
 from rqcli.runtime import configure_torch
 from rqcli.serialization import file_hash, load_prior
+from rqcli.sources import ModelSource, resolve_source
 from rqcli.tasks import Task
 from rqcli.training import RunResult, _learn, check_timesteps
 
 DQN_FAMILY = {"soft-dqn", "dqn", "residual-dqn"}
 SAC_FAMILY = {"sac", "residual-sac"}
-_DROP_FROM_PRIOR = {"alpha", "ent_coef", "n_envs", "n_timesteps", "eval_freq"}
+# The prior's own temperature and budget are not the customization's; its n_envs is (one
+# gradient round per n_envs env steps, as the prior was trained).
+_DROP_FROM_PRIOR = {"alpha", "ent_coef", "n_timesteps", "eval_freq"}
 
 
-def prior_run_hyperparams(prior_path: Path) -> tuple[str | None, dict]:
-    cfg = prior_path.parent / "config.yaml"
-    if not cfg.exists():
+def prior_run_hyperparams(source: ModelSource) -> tuple[str | None, dict]:
+    """(algo, hyperparameters) of an rq prior run; rl_zoo3 runs and bare zips give (None, {})."""
+    if source.layout != "rq":
         return None, {}
-    import yaml
-
-    data = yaml.safe_load(cfg.read_text()) or {}
-    algo = data.get("algo")
-    hp = data.get("hyperparams") or data.get("generator_hyperparams") or {}
-    return algo, dict(hp)
+    cfg = run_config(source.zip)
+    hp = cfg.get("hyperparams") or cfg.get("generator_hyperparams") or {}
+    return cfg.get("algo"), dict(hp)
 
 
 @dataclass
@@ -123,9 +124,8 @@ def customize(
     configure_torch()
     if s.method not in METHOD_ALGOS:
         raise RQError(f"unknown method '{s.method}'; choose one of {', '.join(METHOD_ALGOS)}")
-    prior_path = Path(prior.source) if isinstance(prior, PriorPolicy) else Path(prior)
-    if not prior_path.is_file():
-        raise RQError(f"prior not found: {prior_path}")
+    source = resolve_source(prior.source if isinstance(prior, PriorPolicy) else prior)
+    prior_path = source.zip
     if not isinstance(task, Task):
         addon_hint = addon.path if isinstance(addon, AddOn) else addon
         task = infer_task(prior_path, addon_hint, task)
@@ -143,7 +143,7 @@ def customize(
     family = "soft-dqn" if discrete else "sac"
 
     # hyperparameters: the prior's own (same family) or the task's entry for the family, then Table 4
-    prior_algo, prior_hp = prior_run_hyperparams(prior_path)
+    prior_algo, prior_hp = prior_run_hyperparams(source)
     same_family = prior_algo in (DQN_FAMILY if discrete else SAC_FAMILY)
     base = prior_hp if same_family and prior_hp else resolve_hyperparams(family, task.name)
     hp_all = {k: v for k, v in base.items() if k not in _DROP_FROM_PRIOR}
@@ -161,6 +161,10 @@ def customize(
     if on_scale is not None:
         on_scale(scale)
     hp_all["omega_prime"] = scale.omega_prime
+    if algo == "residual-sac" and a_hat == "auto" and scale.prior_entropy is not None:
+        # a learned alpha_hat starts at omega' (ResidualSAC) and aims at the prior's own
+        # entropy, not SB3's -|A| (which is unrelated to the prior)
+        hp_all.setdefault("target_entropy", round(scale.prior_entropy, 4))
     total = int(s.timesteps if s.timesteps is not None else hp_all.get("n_timesteps", 1e5))
     hp_all["n_timesteps"] = total
 
@@ -181,6 +185,8 @@ def customize(
         "omega": s.omega if method == "full" else None,
         "prior": str(prior_path),
         "prior_sha256": file_hash(prior_path),
+        "prior_layout": source.layout,
+        "prior_obs_normalization": prior_obj.obs_norm is not None,
         "prior_algo": prior_obj.algo,
         "prior_temperature": getattr(prior_obj, "temperature", None) if discrete else None,
         "prior_std": s.prior_std,
@@ -214,8 +220,62 @@ def customize(
         best_model=False,
     )
     result.metrics["prior_scale"] = scale.as_dict()
+    if s.eval_episodes > 0 and method != "full":
+        kept = check_task_kept(prior_obj, result.model_path, task, addon_obj, s.eval_episodes)
+        result.metrics["kept_task"] = kept
+        for line in kept["warnings"]:
+            warnings.warn(line, TaskLossWarning, stacklevel=2)
     write_metrics(run_dir, result.metrics)
     return result
+
+
+class TaskLossWarning(UserWarning):
+    """The customized policy lost part of the basic task the prior solved."""
+
+
+SUCCESS_DROP = 0.05  # warn when success falls by more than 5 points ...
+BASIC_DROP = 0.05  # ... or the basic return by more than 5 % of the prior's
+
+
+def check_task_kept(prior: PriorPolicy, model_path, task: Task, addon, episodes: int) -> dict:
+    """Did the customization keep the task? Success and basic return of the prior and of the
+    customized policy on the same episodes (``EVAL_SEED + i``), deterministic and sampled;
+    ``warnings`` lists each drop beyond SUCCESS_DROP / BASIC_DROP, ``line`` one summary line."""
+    from rqcli.evaluation import evaluate
+
+    out: dict[str, Any] = {"episodes": episodes, "warnings": []}
+    parts = []
+    for mode, deterministic in (("deterministic", True), ("stochastic", False)):
+        rows = {}
+        for who, model in (("prior", prior), ("customized", model_path)):
+            summary = evaluate(
+                model, task, addon=addon, episodes=episodes, deterministic=deterministic
+            )["summary"]
+            rows[who] = {
+                "success": summary.get("success_rate"),
+                "basic_return": summary["basic_return"]["mean"],
+            }
+        out[mode] = rows
+        p, c = rows["prior"], rows["customized"]
+        text = f"{mode}: basic {c['basic_return']:.4g} vs the prior's {p['basic_return']:.4g}"
+        if p["success"] is not None:
+            text = (
+                f"{mode}: success {100 * c['success']:.0f}% vs the prior's {100 * p['success']:.0f}%, "
+                f"basic {c['basic_return']:.4g} vs {p['basic_return']:.4g}"
+            )
+            if c["success"] < p["success"] - SUCCESS_DROP:
+                out["warnings"].append(
+                    f"the customized policy lost the task ({mode}): success "
+                    f"{100 * c['success']:.0f}% vs the prior's {100 * p['success']:.0f}%"
+                )
+        if c["basic_return"] < p["basic_return"] - BASIC_DROP * abs(p["basic_return"]):
+            out["warnings"].append(
+                f"the customized policy lost basic return ({mode}): {c['basic_return']:.4g} vs "
+                f"the prior's {p['basic_return']:.4g}"
+            )
+        parts.append(text)
+    out["line"] = f"kept the task? {episodes} episodes; " + "; ".join(parts)
+    return out
 
 
 def build_model(
@@ -231,6 +291,13 @@ def build_model(
 ):
     """The SB3 model of a customization method: residual, a baseline, or ``full`` (no prior)."""
 
+    if algo not in ("soft-dqn", "sac") and int(hp.get("n_steps", 1) or 1) > 1:
+        # SB3's n-step target sums r_R over the n steps and drops the omega' log pi and
+        # alpha_hat log pi_hat terms of the intermediate steps: not the residual backup.
+        raise RQError(
+            f"n_steps={hp['n_steps']} is not supported for {algo}: SB3's n-step return would drop "
+            "the prior terms of the intermediate steps; use n_steps=1 (--hp n_steps=1)"
+        )
     n_envs = int(hp.get("n_envs", 1))
     env = make_vec_env(
         task,

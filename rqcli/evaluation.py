@@ -46,6 +46,7 @@ from rqcli.runtime import configure_torch
 from rqcli.tasks import Task, get_task
 
 __all__ = [
+    "EVAL_SEED",
     "PREDICT_BATCH",
     "Policy",
     "as_policy",
@@ -58,6 +59,9 @@ __all__ = [
 
 PREDICT_BATCH = 16  # rows per predict call (see the module doc: batch-size invariance)
 DEFAULT_LOCAL_ENVS = 16
+# The evaluation episodes of rq eval, customize's final evaluation and rq compare: episode i is
+# reset with EVAL_SEED + i, so every number rq prints for a model comes from the same episodes.
+EVAL_SEED = 1_000_000
 RETURN_KEYS = ("basic_return", "addon_return", "total_return", "length")
 
 ProgressFn = Callable[[int, int], Any]  # progress(episodes_done, episodes_total)
@@ -108,11 +112,12 @@ def as_policy(model, task: Task) -> Policy:
     if isinstance(model, Policy):
         return model
     if isinstance(model, str | os.PathLike):
-        from rqcli.serialization import find_vecnormalize, load_model, read_vecnormalize
+        from rqcli.serialization import load_model, read_vecnormalize
+        from rqcli.sources import resolve_source
 
-        path = Path(model)
-        loaded = load_model(path, task)
-        return Policy(loaded, obs_norm=read_vecnormalize(find_vecnormalize(path)), source=str(path))
+        source = resolve_source(model)
+        loaded = load_model(source.zip, task)
+        return Policy(loaded, obs_norm=read_vecnormalize(source.stats), source=str(source.zip))
     return Policy(model, source=type(model).__name__)
 
 
@@ -162,7 +167,7 @@ def evaluate(
     task: Task | str,
     addon: AddOn | str | os.PathLike | None = None,
     episodes: int = 200,
-    seed: int = 0,
+    seed: int = EVAL_SEED,
     n_envs: int | None = None,
     deterministic: bool = True,
     subprocess: bool | None = None,
@@ -225,8 +230,15 @@ def evaluate(
         "n_envs": n_envs,
         "subprocess": use_workers,
     }
+    summary = summarize(records, task_obj)
+    # how the numbers were obtained, printed with every table (rq eval, customize, compare)
+    summary.update(
+        seeds=settings["seeds"],
+        deterministic=bool(deterministic),
+        obs_normalization=settings["obs_normalization"],
+    )
     return {
-        "summary": summarize(records, task_obj),
+        "summary": summary,
         "episodes": records,
         "settings": settings,
         "wall_time_s": wall,
@@ -378,6 +390,10 @@ def summary_table(summary: dict[str, Any]):
     title = f"{summary['task']}: {summary['episodes']} episodes"
     if summary.get("success_rate") is not None:
         title += f", success {100 * summary['success_rate']:.1f}%"
+    if summary.get("seeds"):
+        first, last = summary["seeds"]
+        mode = "deterministic" if summary.get("deterministic", True) else "stochastic"
+        title += f"\n(episodes seeded {first}..{last}, {mode})"
     table = Table(title=title)
     table.add_column("metric")
     table.add_column("mean", justify="right")

@@ -7,18 +7,21 @@ the user left out.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import yaml
 
 from rqcli.addons import AddOn, load_addon
 from rqcli.errors import RQError
-from rqcli.tasks import Task, get_task
+from rqcli.sources import ModelSource, resolve_source
+from rqcli.tasks import TASKS, Task, get_task
 
 
 def run_config(model_path: str | Path) -> dict:
-    """The ``config.yaml`` beside a model zip ({} when there is none or it is unreadable)."""
-    cfg = Path(model_path).parent / "config.yaml"
+    """The rq ``config.yaml`` of a model's run ({} when there is none or it is unreadable)."""
+    p = Path(model_path)
+    cfg = (p if p.is_dir() else p.parent) / "config.yaml"
     if not cfg.is_file():
         return {}
     try:
@@ -28,13 +31,47 @@ def run_config(model_path: str | Path) -> dict:
     return data if isinstance(data, dict) else {}
 
 
+def _base_id(env_id: str) -> str:
+    """``Hopper-v3`` -> ``hopper`` (the id without its version, lower case)."""
+    return re.sub(r"-v\d+$", "", env_id.split(":")[-1]).lower()
+
+
+def task_for_env_id(env_id: str) -> Task:
+    """The rq task an env id was trained on: the task with that id, else the task of the same
+    env at another version (rl_zoo3's gym ``Hopper-v3`` -> ``hopper``, Hopper-v5), else the id
+    itself as a generic gymnasium task."""
+    for task in TASKS.values():
+        if task.env_id == env_id:
+            return task
+    same = [t for t in TASKS.values() if _base_id(t.env_id) == _base_id(env_id)]
+    if len(same) == 1:
+        return same[0]
+    return get_task(env_id)
+
+
+def recorded_task(source: ModelSource) -> Task | None:
+    """The task a run recorded (rq's config.yaml ``task``, rl_zoo3's args.yml ``env``)."""
+    if source.task:
+        return get_task(source.task)
+    if source.layout == "rl_zoo3" and source.env_id:
+        return task_for_env_id(source.env_id)
+    return None
+
+
 def infer_task(prior_path: Path, addon_path: str | Path | None, task: str | None) -> Task:
-    """``task`` if given, else the run's (its config.yaml), else the add-on's ``task:``."""
+    """``task`` if given (checked against the run's), else the run's, else the add-on's ``task:``."""
+    source = resolve_source(prior_path) if Path(prior_path).exists() else None
+    recorded = recorded_task(source) if source is not None else None
     if task:
-        return get_task(task)
-    name = run_config(prior_path).get("task")
-    if name:
-        return get_task(name)
+        given = get_task(task)
+        if recorded is not None and source.layout == "rl_zoo3" and given.name != recorded.name:
+            raise RQError(
+                f"{source.zip} was trained on {source.env_id} (its args.yml), but --task is "
+                f"{given.name} ({given.env_id}); pass --task {recorded.name} or another model"
+            )
+        return given
+    if recorded is not None:
+        return recorded
     if addon_path is not None:
         addon = load_addon(addon_path)
         if addon.task:

@@ -55,6 +55,7 @@ class PriorScale:
     ratio: float
     states: int
     auto: bool
+    prior_entropy: float | None = None  # E_s[H(pi(.|s))] on the same states (continuous priors)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -65,6 +66,7 @@ class PriorScale:
             "ratio": self.ratio,
             "states": self.states,
             "auto": self.auto,
+            "prior_entropy": self.prior_entropy,
             "auto_ratio": AUTO_RATIO,
             "warn_ratio": WARN_RATIO,
             "weak_ratio": WEAK_RATIO,
@@ -126,7 +128,28 @@ def measure_prior_scale(
         ratio=w * gap / max(addon_range, 1e-12),
         states=len(states),
         auto=auto,
+        prior_entropy=None if prior.discrete else prior_entropy(prior, batch, rng),
     )
+
+
+def prior_entropy(
+    prior: PriorPolicy, batch: np.ndarray, rng: np.random.Generator, k: int = 8
+) -> float:
+    """Monte-Carlo entropy of a continuous prior: H = E_s E_{a~pi(.|s)}[-log pi(a|s)] (nats),
+    ``k`` samples per state, in the normalized action units the residual SAC works in."""
+    with th.no_grad():
+        params = prior.gaussian_params(batch)
+        gen = th.Generator().manual_seed(int(rng.integers(2**31)))
+        values = []
+        for _ in range(k):
+            u = params.loc + params.scale * th.randn(params.loc.shape, generator=gen)
+            if params.squashed:
+                a = th.tanh(u)
+            else:  # env-unit Gaussians (PPO): into [-1, 1] units as the log-density expects them
+                low, high = prior.action_space.low, prior.action_space.high
+                a = th.as_tensor(2.0 * (u.numpy() - low) / (high - low) - 1.0, dtype=th.float32)
+            values.append(-prior.gaussian_log_prob(params, a.clamp(-1, 1)))
+        return float(th.stack(values).mean())
 
 
 def _prior_gap(prior: PriorPolicy, batch: np.ndarray, rng: np.random.Generator) -> float:

@@ -31,7 +31,8 @@ from rqcli.algos.prior_carrier import read_embedded_prior
 from rqcli.errors import RQError
 from rqcli.normalization import ObsNormalizer
 from rqcli.priors import PriorPolicy
-from rqcli.vecnormalize import find_vecnormalize, read_vecnormalize
+from rqcli.sources import resolve_source
+from rqcli.vecnormalize import read_vecnormalize
 from rqcli.zipdata import (
     check_spaces,
     detect_algo,
@@ -46,7 +47,6 @@ __all__ = [
     "check_spaces",
     "detect_algo",
     "file_hash",
-    "find_vecnormalize",
     "load_model",
     "load_prior",
     "prior_from_bytes",
@@ -71,6 +71,8 @@ def load_model(
     ``task`` (a Task) checks the saved spaces and supplies them; without it they are rebuilt
     from the zip's JSON. A model that carries a prior gets it back (hash-checked).
     """
+    if Path(path).is_dir():  # a run directory: its best model, else its final one
+        path = resolve_source(path).zip
     data = read_zip_data(path)
     name = algo or detect_algo(data)
     if name not in ALGOS:
@@ -188,14 +190,15 @@ def load_prior(
     algo: str | None = None,
     trust: bool = False,
 ) -> PriorPolicy:
-    """A zip on disk -> PriorPolicy (space-checked against ``task`` when given)."""
-    path = Path(path)
-    model = load_model(path, task=task, algo=algo, trust=trust)
+    """A zip or run directory -> PriorPolicy (space-checked against ``task`` when given), with
+    the run's VecNormalize statistics (:func:`rqcli.sources.resolve_source` finds them)."""
+    source = resolve_source(path)
+    model = load_model(source.zip, task=task, algo=algo, trust=trust)
     return PriorPolicy(
         model,
         model.rq_loaded_algo,
         temperature=temperature,
         std=std,
-        obs_norm=read_vecnormalize(find_vecnormalize(path)),
-        source=str(path),
+        obs_norm=read_vecnormalize(source.stats),
+        source=str(source.zip),
     )

@@ -111,10 +111,12 @@ def build_callbacks(
 
 
 def final_evaluation(
-    model, task: Task, addon=None, episodes: int = 20, seed: int = 10_000
+    model, task: Task, addon=None, episodes: int = 20, seed: int | None = None
 ) -> dict[str, Any]:
-    from rqcli.evaluation import evaluate
+    """The run's final evaluation, on the episodes ``rq eval`` uses (``EVAL_SEED + i``)."""
+    from rqcli.evaluation import EVAL_SEED, evaluate
 
+    seed = EVAL_SEED if seed is None else seed
     result = evaluate(model, task, addon=addon, episodes=episodes, seed=seed)
     return result["summary"]
 

@@ -6,8 +6,7 @@ unpickler: numpy arrays, dtypes and scalars are rebuilt by numpy's own reconstru
 and any other global (``os.system``, ``builtins.eval``, ...) is refused. Then only the
 numbers are kept: ``obs_rms.mean``/``var``, ``clip_obs``, ``epsilon``, ``norm_obs``.
 
-Where the file is looked for: beside the zip (SB3's habit), and rl_zoo3's layout, where
-``<run>/<env_id>.zip`` has its statistics in ``<run>/<env_id>/vecnormalize.pkl``.
+Where the file is looked for (beside the zip, rl_zoo3's ``<run>/<env_id>/``): :mod:`rqcli.sources`.
 """
 
 from __future__ import annotations
@@ -103,15 +102,6 @@ def _reconstructor(cls, base, state):
     if state is not None:
         obj.__setstate__(state)
     return obj
-
-
-def find_vecnormalize(model_path: str | Path) -> Path | None:
-    """The statistics file of a model zip: beside it, or in rl_zoo3's ``<run>/<env_id>/``."""
-    p = Path(model_path)
-    for candidate in (p.parent / STATS_FILE, p.parent / p.stem / STATS_FILE):
-        if candidate.is_file():
-            return candidate
-    return None
 
 
 def read_vecnormalize(path: str | Path | None) -> ObsNormalizer | None:

@@ -634,8 +634,10 @@ def test_save_load_keeps_predictions_and_embedded_prior(
     loaded.save(buffer)
     (tmp_path / "from_buffer.zip").write_bytes(buffer.getvalue())
     assert load_model(tmp_path / "from_buffer.zip", task).prior_hash == file_hash(prior_path)
-    # plain Class.load has no prior: using it says how to load the model instead
-    bare = cls.load(path, custom_objects={"observation_space": task.spaces()[0]})
+    # plain SB3 loading refuses the zip, naming rq; a model without its prior says the same
+    with pytest.raises(ImportError, match="rqcli.load_model"):
+        cls.load(path)
+    bare = cls("MlpPolicy", task.make(), prior=None, policy_kwargs=small_net(), buffer_size=100)
     with pytest.raises(RQError, match="rqcli.load_model"):
         bare.require_prior()
 
@@ -691,3 +693,31 @@ def test_weights_only_fallback_keeps_the_embedded_prior(tmp_path, dqn_prior, dqn
     np.testing.assert_array_equal(
         loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
     )
+
+
+def test_the_log_pi_cache_matches_direct_log_pi_with_wraparound_and_several_envs():
+    """Cached log pi(.|s') of sampled rows == log pi computed on the sampled s' directly,
+    after the buffer wrapped around, with 3 envs, and while new rows arrive between samples."""
+    import gymnasium as gym
+
+    from rqcli.algos.residual_dqn import PriorLogProbReplayBuffer
+
+    obs_space = gym.spaces.Box(-10, 10, (4,), np.float32)
+    buf = PriorLogProbReplayBuffer(30, obs_space, gym.spaces.Discrete(2), device="cpu", n_envs=3)
+    w = th.tensor([[1.0, -2.0], [0.5, 0.3], [-1.0, 0.2], [0.1, 0.7]])
+
+    def log_pi_all(obs):  # any fixed function of s' will do
+        return th.log_softmax(th.as_tensor(obs, dtype=th.float32) @ w, dim=1)
+
+    rng = np.random.default_rng(0)
+    np.random.seed(0)
+    for step in range(27):  # 2.7 times around a 10-row buffer (30 transitions / 3 envs)
+        o, o2 = rng.normal(size=(3, 4)), rng.normal(size=(3, 4))
+        buf.add(o, o2, rng.integers(0, 2, size=(3, 1)), rng.normal(size=3), np.zeros(3), [{}] * 3)
+        if step % 4 == 3:
+            buf.refresh(log_pi_all)
+            samples = buf.sample(64)
+            cached_samples, cached = buf.last_sample
+            assert cached_samples is samples
+            th.testing.assert_close(cached, log_pi_all(samples.next_observations))
+    assert buf.full and buf.pos == 7

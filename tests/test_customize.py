@@ -406,7 +406,7 @@ def test_bad_customize_arguments(tmp_path, priors, kwargs, message):
 
 
 def test_bad_priors_and_addons(tmp_path, priors):
-    with pytest.raises(RQError, match="prior not found"):
+    with pytest.raises(RQError, match="model not found"):
         customize(
             tmp_path / "missing.zip",
             CART_ADDON,
@@ -509,3 +509,29 @@ def test_cli_customize_bad_input_is_one_line(tmp_path, priors):
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and "--prior-temperature" in lines[0]
     assert "Traceback" not in proc.stderr
+
+
+def test_check_task_kept_compares_prior_and_customized_on_the_same_episodes(monkeypatch, priors):
+    from rqcli import evaluation
+    from rqcli.customization import check_task_kept
+
+    calls = []
+
+    def fake_evaluate(model, task, addon=None, episodes=0, deterministic=True, **kw):
+        calls.append((model, episodes, deterministic, kw.get("seed")))
+        lost = isinstance(model, str) and deterministic  # the customized zip, deterministic
+        summary = {
+            "success_rate": 0.5 if lost else 1.0,
+            "basic_return": {"mean": 200.0 if lost else 400.0, "std": 0.0},
+        }
+        return {"summary": summary}
+
+    monkeypatch.setattr(evaluation, "evaluate", fake_evaluate)
+    prior = load_prior(priors["soft"], CARTPOLE)
+    kept = check_task_kept(prior, "custom.zip", CARTPOLE, None, 7)
+    assert [c[1:3] for c in calls] == [(7, True), (7, True), (7, False), (7, False)]
+    assert kept["deterministic"]["customized"] == {"success": 0.5, "basic_return": 200.0}
+    assert kept["stochastic"]["customized"] == {"success": 1.0, "basic_return": 400.0}
+    assert len(kept["warnings"]) == 2  # success and basic return, deterministic only
+    assert "lost the task (deterministic): success 50% vs the prior's 100%" in kept["warnings"][0]
+    assert kept["line"].startswith("kept the task? 7 episodes; deterministic: success 50%")

@@ -264,8 +264,13 @@ def test_summary_without_success_is_null():
         "addon_return",
         "total_return",
         "length",
+        "seeds",
+        "deterministic",
+        "obs_normalization",
     }
     assert s["length"]["mean"] == 200.0
+    # the default episodes are the ones rq compare evaluates on: seeded 1000000 + i
+    assert s["seeds"] == [1_000_000, 1_000_001] and s["deterministic"] is True
 
 
 def test_outputs_are_written(tmp_path, cartpole, center):

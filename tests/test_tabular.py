@@ -131,3 +131,71 @@ def test_bad_inputs_raise_rqerror():
         soft_value_iteration(P, r, 0.99, 1.0, max_iter=3)
     with pytest.raises(RQError, match="at least one"):
         random_mdp(0, 2, rng)
+
+
+def test_the_deep_residual_target_reaches_residual_soft_value_iteration():
+    """Fitted Q iteration with ResidualSoftDQN's own ``td_target`` and a tabular network (one-hot
+    states, a linear layer = the table) converges to rqcli.tabular's residual soft VI."""
+    import gymnasium as gym
+    import torch as th
+    from stable_baselines3.common.type_aliases import ReplayBufferSamples
+
+    from rqcli.algos import ResidualSoftDQN
+    from rqcli.algos.soft_dqn import SoftDQN
+    from rqcli.priors import PriorPolicy
+
+    S, A, gamma, alpha, alpha_hat, omega_prime = 6, 3, 0.9, 0.7, 0.7, 0.7
+    rng = np.random.default_rng(3)
+    P, r = random_mdp(S, A, rng)
+    r_R = rng.uniform(-1, 1, size=(S, A))
+    _, _, pi = soft_value_iteration(P, r, gamma, alpha)
+    log_pi = np.log(pi)
+
+    class OneHot(gym.Env):
+        observation_space = gym.spaces.Box(0.0, 1.0, (S,), np.float32)
+        action_space = gym.spaces.Discrete(A)
+
+        def reset(self, seed=None, options=None):
+            return np.eye(S, dtype=np.float32)[0], {}
+
+        def step(self, action):
+            return np.eye(S, dtype=np.float32)[0], 0.0, False, False, {}
+
+    def tabular(model, table):
+        with th.no_grad():
+            layer = model.q_net.q_net[-1]
+            layer.weight.copy_(th.as_tensor(table.T, dtype=th.float32))
+            layer.bias.zero_()
+
+    kw = dict(policy_kwargs=dict(net_arch=[]), device="cpu", buffer_size=10)
+    prior_model = SoftDQN("MlpPolicy", OneHot(), alpha=alpha, **kw)
+    tabular(prior_model, alpha * log_pi)  # soft-DQN prior: log pi = log_softmax(Q / alpha)
+    prior = PriorPolicy(prior_model, "soft-dqn")
+    model = ResidualSoftDQN(
+        "MlpPolicy", OneHot(), prior=prior, omega_prime=omega_prime, alpha_hat=alpha_hat, **kw
+    )
+
+    # every (s, a, s') once; the target of (s, a) is the P-weighted mean over s'
+    s, a, s2 = (g.ravel() for g in np.meshgrid(range(S), range(A), range(S), indexing="ij"))
+    eye = th.eye(S)  # SB3 feeds float32 observations to its networks
+    batch = ReplayBufferSamples(
+        observations=eye[s],
+        actions=th.as_tensor(a).reshape(-1, 1),
+        next_observations=eye[s2],
+        dones=th.zeros(len(s), 1),
+        rewards=th.as_tensor(r_R[s, a], dtype=th.float32).reshape(-1, 1),
+    )
+    weights = P[s, a, s2]
+    q = np.zeros((S, A))
+    for _ in range(400):
+        with th.no_grad():
+            model.q_net_target.q_net[-1].weight.copy_(th.as_tensor(q.T, dtype=th.float32))
+            model.q_net_target.q_net[-1].bias.zero_()
+            y = model.td_target(batch, gamma).double().numpy().ravel()
+        q_new = np.zeros((S, A))
+        np.add.at(q_new, (s, a), weights * y)
+        if np.max(np.abs(q_new - q)) < 1e-12:
+            break
+        q = q_new
+    q_exact, _ = residual_soft_value_iteration(P, r_R, log_pi, gamma, alpha_hat, omega_prime)
+    assert np.max(np.abs(q - q_exact)) < 1e-6  # measured 8.8e-7: the float32 floor of SB3's nets

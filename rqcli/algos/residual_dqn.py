@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from rqcli.algos.prior_carrier import PriorCarrier
 from rqcli.algos.soft_dqn import SoftDQN
@@ -26,7 +27,7 @@ class PriorLogProbReplayBuffer(ReplayBuffer):
     """SB3's ReplayBuffer plus ``log pi(.|s')`` of every stored transition, filled lazily.
 
     ``refresh(fn)`` computes the rows added since the last call in one batch; ``_get_samples``
-    then keeps the rows of the sampled batch in ``last_sample`` (the same env indices SB3 draws).
+    then keeps the rows of the sampled batch in ``last_sample`` (it draws the env indices itself).
     With ``optimize_memory_usage`` it caches nothing and the algorithm computes log pi itself.
 
     :param args: positional arguments of :class:`~stable_baselines3.common.buffers.ReplayBuffer`
@@ -63,10 +64,20 @@ class PriorLogProbReplayBuffer(ReplayBuffer):
         if self.next_log_pi is None or self.optimize_memory_usage:
             self.last_sample = None
             return super()._get_samples(batch_inds, env)
-        state = np.random.get_state()  # draw the env indices SB3 is about to draw
+        # Our own env indices (not a replay of SB3's RNG order): the same rows then give the
+        # transitions and their cached log pi(.|s'). The tuple is SB3's ReplayBuffer's.
         env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
-        np.random.set_state(state)
-        samples = super()._get_samples(batch_inds, env)
+        data = (
+            self._normalize_obs(self.observations[batch_inds, env_indices, :], env),
+            self.actions[batch_inds, env_indices, :],
+            self._normalize_obs(self.next_observations[batch_inds, env_indices, :], env),
+            # dones that are not time-outs (SB3's convention)
+            (
+                self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])
+            ).reshape(-1, 1),
+            self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env),
+        )
+        samples = ReplayBufferSamples(*tuple(map(self.to_torch, data)))
         self.last_sample = (samples, self.to_torch(self.next_log_pi[batch_inds, env_indices]))
         return samples
 

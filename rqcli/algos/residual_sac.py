@@ -34,8 +34,10 @@ class ResidualSAC(PriorCarrier, HookedSAC):
     :param prior: the frozen prior (:class:`~rqcli.priors.PriorPolicy`) giving
         ``log pi(a|s)`` of normalized actions; None only while loading (restored from the zip)
     :param omega_prime: omega' = omega * alpha, the weight of the prior's log pi
-    :param alpha_hat: temperature of pi_hat, i.e. SAC's ``ent_coef``: a number, or ``"auto"``
-        (``"auto_<init>"``) to learn it as SB3 does; ignored when ``kwargs`` has ``ent_coef``
+    :param alpha_hat: temperature of pi_hat, i.e. SAC's ``ent_coef``: a number, or ``"auto"`` to
+        learn it as SB3 does, starting at omega' (with a zero add-on pi_hat = pi exactly when
+        alpha_hat = omega'; SB3's own start, 1.0, would make pi_hat a flattened prior early in
+        the warm start), or ``"auto_<init>"``; ignored when ``kwargs`` has ``ent_coef``
     :param warmstart_steps: env steps (``num_timesteps``, all envs) during which omega' is scaled
     :param warmstart_scale: the factor on omega' during the warm start (appendix E.2: 10)
     :param kwargs: every other argument of :class:`~stable_baselines3.SAC` (learning rate,
@@ -59,6 +61,8 @@ class ResidualSAC(PriorCarrier, HookedSAC):
         self.rq_algo = type(self).rq_algo  # saved in the zip: load_model recognises it
         self.omega_prime = float(omega_prime)
         self.warmstart_steps, self.warmstart_scale = int(warmstart_steps), float(warmstart_scale)
+        if alpha_hat == "auto":
+            alpha_hat = f"auto_{self.omega_prime:.6g}"  # learned, starting at omega'
         kwargs.setdefault("ent_coef", alpha_hat)  # alpha_hat is SAC's entropy coefficient
         super().__init__(policy, env, **kwargs)
         if prior is not None:

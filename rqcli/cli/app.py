@@ -44,6 +44,34 @@ EvalOutOption = Annotated[
     Path | None, typer.Option(help="Write metrics.json and episodes.csv here.")
 ]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
+# Which model of a run directory (rl_zoo3's enjoy flags); a zip is always taken as given.
+LoadFinalOption = Annotated[
+    bool,
+    typer.Option(
+        "--load-final", help="Of a run directory: the final model (default: best, else final)."
+    ),
+]
+LoadBestOption = Annotated[
+    bool, typer.Option("--load-best", help="Of a run directory: its best_model.zip (required).")
+]
+LoadCheckpointOption = Annotated[
+    int | None,
+    typer.Option("--load-checkpoint", help="Of a run directory: the checkpoint at N steps."),
+]
+
+
+def resolve_model(path: Path, load_final: bool, load_best: bool, checkpoint: int | None) -> Path:
+    """The zip a MODEL argument names (see :func:`rqcli.sources.resolve_source`); says on stderr
+    which file of a run directory it took and whether observation normalization is on."""
+    from rqcli.sources import resolve_source
+
+    if load_final and load_best:
+        raise RQError("give --load-final or --load-best, not both")
+    pick = "final" if load_final else "best" if load_best else "auto"
+    source = resolve_source(path, pick=pick, checkpoint=checkpoint)
+    if Path(path).is_dir() or source.stats is not None:
+        err_console.print(f"model: {escape(source.describe())}", highlight=False)
+    return source.zip
 
 
 def _version(value: bool) -> None:

@@ -10,15 +10,21 @@ import typer
 from rqcli.cli.app import (
     EvalOutOption,
     JsonOption,
+    LoadBestOption,
+    LoadCheckpointOption,
+    LoadFinalOption,
     app,
     console,
     print_json,
+    resolve_model,
 )
 
 
 @app.command("eval")
 def eval_cmd(
-    model: Annotated[Path, typer.Argument(help="Any zip rq or SB3 produced.")],
+    model: Annotated[
+        Path, typer.Argument(help="Any zip rq or SB3 produced, or an rq / rl_zoo3 run directory.")
+    ],
     task: Annotated[
         str | None,
         typer.Option("--task", "--env", help="Task or gymnasium id (default: the run's)."),
@@ -27,18 +33,24 @@ def eval_cmd(
         Path | None, typer.Option(help="Add-on reward to score (default: the run's or the task's).")
     ] = None,
     episodes: Annotated[int, typer.Option(help="Evaluation episodes.")] = 200,
-    seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
+    seed: Annotated[
+        int, typer.Option(help="Episode i is seeded seed + i (the same episodes as compare's).")
+    ] = 1_000_000,
     n_envs: Annotated[int | None, typer.Option(help="Parallel envs (default: auto).")] = None,
     stochastic: Annotated[
         bool, typer.Option(help="Sample actions instead of the deterministic policy.")
     ] = False,
     out: EvalOutOption = None,
     as_json: JsonOption = False,
+    load_final: LoadFinalOption = False,
+    load_best: LoadBestOption = False,
+    load_checkpoint: LoadCheckpointOption = None,
 ) -> None:
     """Evaluate a policy: basic / add-on / total returns, success and the task's metrics."""
     from rqcli.evaluation import evaluate, summary_table, write_eval_outputs
     from rqcli.inputs import resolve_eval_target
 
+    model = resolve_model(model, load_final, load_best, load_checkpoint)
     task_obj, addon_obj = resolve_eval_target(model, task, addon)
     result = evaluate(
         model,

@@ -12,11 +12,15 @@ from rqcli.cli.app import (
     ConfigOption,
     EvalEpisodesOption,
     HpOption,
+    LoadBestOption,
+    LoadCheckpointOption,
+    LoadFinalOption,
     MetricsJsonOption,
     app,
     console,
     number_or_word,
     print_json,
+    resolve_model,
 )
 from rqcli.errors import RQError
 
@@ -122,6 +126,9 @@ def _report_run(result, as_json: bool) -> None:
         from rqcli.evaluation import summary_table
 
         console.print(summary_table(ev))
+    kept = result.metrics.get("kept_task")
+    if kept:
+        console.print(kept["line"])
 
 
 @app.command()
@@ -156,7 +163,9 @@ def demos(
 def customize(
     prior: Annotated[
         Path,
-        typer.Argument(help="Prior zip (any SB3 algorithm; rq priors carry their temperature)."),
+        typer.Argument(
+            help="Prior zip (any SB3 / sb3-contrib algorithm) or an rq / rl_zoo3 run directory."
+        ),
     ],
     addon: Annotated[Path, typer.Option(help="Add-on reward file (.yaml or .py).")],
     task: Annotated[
@@ -199,6 +208,9 @@ def customize(
     ] = None,
     eval_episodes: EvalEpisodesOption = 20,
     as_json: MetricsJsonOption = False,
+    load_final: LoadFinalOption = False,
+    load_best: LoadBestOption = False,
+    load_checkpoint: LoadCheckpointOption = None,
 ) -> None:
     """Customize a prior to an add-on reward with residual Q-learning (DQN or SAC)."""
     from rqcli import customization as lib
@@ -209,6 +221,7 @@ def customize(
             training.resume(resume, progress=not as_json, eval_episodes=eval_episodes), as_json
         )
         return
+    prior = resolve_model(prior, load_final, load_best, load_checkpoint)
 
     from rqcli.omega import scale_summary
 
