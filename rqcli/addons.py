@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,7 @@ import yaml
 from rqcli.errors import RQError
 from rqcli.safe_expr import SafeExpression
 from rqcli.tasks import Task, get_task
+from rqcli.tasks.base import REWARDS_DIR
 
 BASE_NAMES = ("obs", "action", "next_obs", "info")
 
@@ -51,10 +53,15 @@ class AddOn:
     expression: str | None = None
 
     def __call__(self, obs, action, next_obs, info: dict, features: dict) -> float:
+        # the add-on sees read-only copies: it cannot change what the agent observes
+        args = (frozen(obs), frozen(action), frozen(next_obs), frozen(info), frozen(features))
         try:
-            value = self._fn(obs, action, next_obs, info, features)
-        except RQError:
-            raise
+            value = self._fn(*args)
+        except RQError as exc:
+            text = str(exc)
+            if str(self.path) in text:
+                raise
+            raise AddonError(f"add-on {self.path}: {text}") from None
         except (Exception, SystemExit) as exc:  # noqa: BLE001 - user code: report, don't crash or exit
             raise AddonError(f"add-on {self.path} raised {type(exc).__name__}: {exc}") from None
         return _check_value(value, self.path)
@@ -63,13 +70,44 @@ class AddOn:
         return self.expression if self.expression else f"{self.path.name}:addon_reward"
 
 
+_PLAIN = frozenset({float, int, bool, str, type(None), np.float64, np.float32, np.bool_, np.int64})
+
+
+def frozen(value: Any, depth: int = 3) -> Any:
+    """A read-only copy of arrays (also inside dicts, lists and tuples); other values as they are.
+    A dict of plain values is passed as it is: a Python add-on gets a new merged dict."""
+    if isinstance(value, np.ndarray):
+        out = np.array(value, copy=True)
+        out.flags.writeable = False
+        return out
+    if depth > 0 and isinstance(value, dict):
+        if all(type(v) in _PLAIN for v in value.values()):
+            return value
+        return {k: frozen(v, depth - 1) for k, v in value.items()}
+    if depth > 0 and type(value) in (list, tuple):
+        return type(value)(frozen(v, depth - 1) for v in value)
+    return value
+
+
 def _check_value(value: Any, path: Path) -> float:
+    def refuse() -> AddonError:
+        shown = repr(value)
+        shown = shown if len(shown) <= 60 else shown[:57] + "..."
+        return AddonError(
+            f"add-on {path} returned {shown} ({type(value).__name__}); it must return one finite number"
+        )
+
+    if isinstance(value, str | bytes):
+        raise refuse()  # "3" is text, not a number: never converted
     try:
-        arr = np.asarray(value, dtype=np.float64)
+        arr = np.asarray(value)
     except (TypeError, ValueError):
-        raise AddonError(
-            f"add-on {path} returned {value!r} ({type(value).__name__}); it must return one finite number"
-        ) from None
+        raise refuse() from None
+    if arr.dtype.kind == "O" and arr.size == 1 and isinstance(arr.reshape(-1)[0], numbers.Real):
+        arr = arr.astype(np.float64)  # e.g. a Fraction or a Decimal-like Real
+    if arr.dtype.kind not in "biuf":
+        raise refuse()
+    arr = arr.astype(np.float64)
     if arr.size != 1:
         raise AddonError(
             f"add-on {path} returned a value of shape {arr.shape}; it must return one number per step"
@@ -80,18 +118,31 @@ def _check_value(value: Any, path: Path) -> float:
     return out
 
 
-def _resolve_path(path: str | Path) -> Path:
-    p = Path(path)
-    if not p.exists():
-        from rqcli.tasks.base import REWARDS_DIR
+ADDON_SUFFIXES = (".yaml", ".yml", ".py")  # the order a bare name is looked up in
 
-        shipped = REWARDS_DIR / p.name
-        if p.parent == Path(".") and shipped.exists():
-            return shipped
-        raise AddonError(f"add-on file not found: {path} (shipped add-ons live in rewards/)")
-    if not p.is_file():
-        raise AddonError(f"add-on path is not a file: {path}")
-    return p
+
+def shipped_addons() -> list[str]:
+    """Names of the add-ons shipped in ``rewards/`` (each may exist as .yaml and .py)."""
+    return sorted({p.stem for p in REWARDS_DIR.glob("*") if p.suffix in ADDON_SUFFIXES})
+
+
+def _resolve_path(path: str | Path) -> Path:
+    """A file path as given; else a bare name in the shipped ``rewards/``: ``cartpole_center``
+    (tried as .yaml, .yml, then .py) or ``cartpole_center.py``."""
+    p = Path(path)
+    if p.exists():
+        if not p.is_file():
+            raise AddonError(f"add-on path is not a file: {path}")
+        return p
+    if p.parent == Path("."):
+        names = [p.name + s for s in ADDON_SUFFIXES] if p.suffix == "" else [p.name]
+        for name in names:
+            if (REWARDS_DIR / name).is_file():
+                return REWARDS_DIR / name
+    raise AddonError(
+        f"add-on file not found: {path}; give a .yaml/.py path or a shipped add-on name "
+        f"({', '.join(shipped_addons())})"
+    )
 
 
 def load_addon(path: str | Path, task: Task | str | None = None) -> AddOn:
@@ -148,7 +199,11 @@ def _load_yaml(p: Path, task: Task | None) -> AddOn:
         raise AddonError(f"add-on {p}: {exc}") from None
 
     def fn(obs, action, next_obs, info, features):
-        return expr({"obs": obs, "action": action, "next_obs": next_obs, "info": info, **features})
+        variables = {"obs": obs, "action": action, "next_obs": next_obs, "info": info}
+        try:
+            return expr({**variables, **features})
+        except RQError as exc:
+            raise AddonError(f"add-on {p}: {exc}") from None
 
     return AddOn(
         name=str(data.get("name") or p.stem),
@@ -168,7 +223,7 @@ def _load_python(p: Path, task: Task | None) -> AddOn:
     module = importlib.util.module_from_spec(spec)
     try:
         spec.loader.exec_module(module)  # runs user code by design (see the README)
-    except Exception as exc:  # noqa: BLE001
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 - an exit() must not end the command
         raise AddonError(f"importing add-on {p} failed: {type(exc).__name__}: {exc}") from None
     func = getattr(module, "addon_reward", None)
     if not callable(func):

@@ -22,10 +22,11 @@ from rqcli.addons import AddOn, load_addon
 from rqcli.channels import make_vec_env
 from rqcli.config import algo_kwargs, resolve_hyperparams, schedule_specs, yaml_safe
 from rqcli.errors import RQError
+from rqcli.eval_curve import CURVE_FILE, EvalCurve
 from rqcli.inputs import infer_task, run_config
 from rqcli.omega import parse_alpha_hat, resolve_omega_prime, warn_scale
 from rqcli.priors import PriorPolicy
-from rqcli.runs import new_run_dir, write_metrics, write_run_files
+from rqcli.runs import claim_run_dir, write_metrics, write_run_files
 from rqcli.runtime import configure_torch
 from rqcli.serialization import file_hash, load_prior
 from rqcli.sources import ModelSource, resolve_source
@@ -68,6 +69,9 @@ class CustomizeSettings:
     :param checkpoint_every: save model + replay buffer every N env steps (resumable)
     :param eval_episodes: episodes of the final evaluation written to metrics.json
     :param omega: ``full`` only: the weight of the basic reward r
+    :param eval_every: also evaluate every N env steps on fixed episodes (deterministic, seeds
+        ``EVAL_SEED + i``) into ``eval_curve.csv`` (:mod:`rqcli.eval_curve`); None: no curve
+    :param eval_curve_episodes: episodes of each of those evaluations
     """
 
     method: str = "residual"
@@ -84,6 +88,8 @@ class CustomizeSettings:
     checkpoint_every: int | None = None
     eval_episodes: int = 20
     omega: float = 1.0
+    eval_every: int | None = None
+    eval_curve_episodes: int = 20
 
     @classmethod
     def build(cls, settings: CustomizeSettings | None, overrides: dict[str, Any]):
@@ -168,11 +174,6 @@ def customize(
     total = int(s.timesteps if s.timesteps is not None else hp_all.get("n_timesteps", 1e5))
     hp_all["n_timesteps"] = total
 
-    run_dir = Path(out) if out else new_run_dir(runs_root, task.name, algo, s.seed)
-    if out and (run_dir / "model.zip").exists():
-        raise RQError(
-            f"{run_dir} already holds a model.zip; choose another --out or use --resume {run_dir}"
-        )
     config = {
         "kind": "customized",
         "method": method,
@@ -198,27 +199,44 @@ def customize(
         "hyperparams": yaml_safe(hp_all),
         "prior_scale": scale.as_dict(),
         "checkpoint_every": s.checkpoint_every,
+        "eval_every": s.eval_every,
     }
-    write_run_files(run_dir, config, command)
-    model = build_model(
-        algo, task, addon_obj, prior_obj, hp_all, s.seed, run_dir, channel=channel, omega=s.omega
-    )
-    result = _learn(
-        model,
-        run_dir,
-        task,
-        total,
-        s.seed,
-        algo,
-        progress,
-        s.checkpoint_every,
-        s.eval_episodes,
-        reset=True,
-        curve=None,
-        addon=addon_obj,
-        channel=channel,
-        best_model=False,
-    )
+    with claim_run_dir(out, runs_root, task.name, algo, s.seed, command) as run_dir:
+        # a set-up failure (bad --hp) removes what the claim made
+        write_run_files(run_dir, config, command)
+        model = build_model(
+            algo,
+            task,
+            addon_obj,
+            prior_obj,
+            hp_all,
+            s.seed,
+            run_dir,
+            channel=channel,
+            omega=s.omega,
+        )
+        curve = (
+            [EvalCurve(task, addon_obj, run_dir / CURVE_FILE, s.eval_every, s.eval_curve_episodes)]
+            if s.eval_every
+            else []
+        )
+        result = _learn(
+            model,
+            run_dir,
+            task,
+            total,
+            s.seed,
+            algo,
+            progress,
+            s.checkpoint_every,
+            s.eval_episodes,
+            reset=True,
+            curve=None,
+            addon=addon_obj,
+            channel=channel,
+            best_model=False,
+            extra_callbacks=curve,
+        )
     result.metrics["prior_scale"] = scale.as_dict()
     if s.eval_episodes > 0 and method != "full":
         kept = check_task_kept(prior_obj, result.model_path, task, addon_obj, s.eval_episodes)

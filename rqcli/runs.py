@@ -5,6 +5,10 @@ A run directory ``runs/<task>/<algo>_<seed>[_<n>]/`` holds ``config.yaml`` (ever
 ``tb/`` (TensorBoard: SB3's logs plus ``rq/`` basic / add-on / total episode returns and task
 metrics), ``learning_curve.csv`` (one row per training episode), ``checkpoints/`` (model +
 replay buffer, for ``--resume``) and ``metrics.json`` at the end.
+
+Who owns a run directory (the lock, a new run's claim, ``--out`` checks) is
+:mod:`rqcli.run_dirs`, re-exported here; checkpoints, the divergence guard and Ctrl-C are
+:mod:`rqcli.checkpoints`.
 """
 
 from __future__ import annotations
@@ -12,7 +16,6 @@ from __future__ import annotations
 import csv
 import io
 import platform
-import shlex
 import sys
 import time
 from collections import deque
@@ -23,8 +26,23 @@ from typing import Any
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
+from rqcli.errors import RQError
 from rqcli.io_utils import atomic_write_json, atomic_write_text
 from rqcli.progress import progress_bar
+from rqcli.run_dirs import (
+    CHECKPOINTS,
+    LOCK_NAME,
+    check_out_dir,
+    claim_implicitly,
+    claim_run_dir,
+    command_text,
+    holds_run,
+    lock_holder,
+    mark_started,
+    new_run_dir,
+    release_run_lock,
+    run_lock,
+)
 
 PACKAGES = (
     "rqcli",
@@ -54,34 +72,37 @@ def versions_text() -> str:
     return "\n".join(lines) + "\n"
 
 
-def new_run_dir(root: str | Path, task: str, algo: str, seed: int) -> Path:
-    base = Path(root) / task
-    name = f"{algo}_{seed}"
-    path, n = base / name, 1
-    while path.exists():
-        n += 1
-        path = base / f"{name}_{n}"
-    path.mkdir(parents=True)
-    return path
-
-
 def write_run_files(
     run_dir: Path, config: dict[str, Any], command: list[str] | None = None
 ) -> None:
-    run_dir.mkdir(parents=True, exist_ok=True)
+    """config.yaml, command.txt, versions.txt of a new run. Outside :func:`claim_run_dir` this
+    claims ``run_dir`` itself (refusing one that holds a run), until :func:`write_metrics`."""
+    run_dir = Path(run_dir)
+    claim_implicitly(run_dir, command)
     atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(config, sort_keys=False))
-    cmd = command if command is not None else sys.argv
-    atomic_write_text(run_dir / "command.txt", " ".join(shlex.quote(c) for c in cmd) + "\n")
+    atomic_write_text(run_dir / "command.txt", command_text(command) + "\n")
     atomic_write_text(run_dir / "versions.txt", versions_text())
+
+
+def update_config(run_dir: str | Path, config: dict[str, Any], command: list[str] | None) -> None:
+    """Rewrite config.yaml of a resumed run and add the resuming command to command.txt."""
+    run_dir = Path(run_dir)
+    atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(config, sort_keys=False))
+    old = (run_dir / "command.txt").read_text() if (run_dir / "command.txt").exists() else ""
+    atomic_write_text(run_dir / "command.txt", old + f"# resumed: {command_text(command)}\n")
 
 
 def read_config(run_dir: str | Path) -> dict[str, Any]:
     path = Path(run_dir) / "config.yaml"
     if not path.exists():
-        from rqcli.errors import RQError
-
         raise RQError(f"{run_dir} is not a run directory (no config.yaml)")
-    return yaml.safe_load(path.read_text())
+    try:
+        config = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise RQError(f"{path} is not readable YAML ({exc.__class__.__name__})") from None
+    if not isinstance(config, dict):
+        raise RQError(f"{path} is not a run's config (not a YAML mapping)")
+    return config
 
 
 class ChannelLogger(BaseCallback):
@@ -183,46 +204,13 @@ class RichProgress(BaseCallback):
     def _on_training_end(self) -> None:
         if self._progress is not None:
             self._progress.update(self._task, completed=self.num_timesteps)
+        self.close()
+
+    def close(self) -> None:
+        """Stop the bar (also when training ended with an exception)."""
+        if self._progress is not None:
             self._progress.stop()
-
-
-class Checkpointer(BaseCallback):
-    """Every ``every`` steps: ``checkpoints/model.zip`` (+ replay buffer) and ``state.json``."""
-
-    def __init__(self, run_dir: Path, every: int, channel_logger: ChannelLogger):
-        super().__init__()
-        self.dir, self.every, self.channel_logger = (
-            Path(run_dir) / "checkpoints",
-            int(every),
-            channel_logger,
-        )
-        self._last = 0
-
-    def _on_training_start(self) -> None:
-        self._last = self.num_timesteps
-
-    def _on_step(self) -> bool:
-        return True
-
-    def _on_rollout_end(self) -> None:
-        # after SB3 stored the rollout's transitions, so the buffer matches num_timesteps
-        if self.num_timesteps - self._last >= self.every:
-            self._last = self.num_timesteps
-            save_checkpoint(self.model, self.dir, self.channel_logger.curve)
-
-
-def save_checkpoint(model, ckpt_dir: Path, curve: list[dict]) -> None:
-    ckpt_dir.mkdir(parents=True, exist_ok=True)
-    save_model_atomic(model, ckpt_dir / "model.zip")
-    if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
-        tmp_rb = ckpt_dir / ".replay_buffer.pkl.tmp"
-        model.save_replay_buffer(tmp_rb)
-        written = tmp_rb if tmp_rb.exists() else Path(str(tmp_rb) + ".pkl")
-        written.replace(ckpt_dir / "replay_buffer.pkl")
-    write_curve(ckpt_dir / "learning_curve.csv", curve)
-    atomic_write_json(
-        ckpt_dir / "state.json", {"num_timesteps": int(model.num_timesteps), "time": time.time()}
-    )
+            self._progress = None
 
 
 def save_model_atomic(model, path: Path) -> None:
@@ -232,18 +220,28 @@ def save_model_atomic(model, path: Path) -> None:
 
 
 def write_metrics(run_dir: Path, metrics: dict[str, Any]) -> None:
+    """``metrics.json``, the end of a run: a claim taken by :func:`write_run_files` ends here."""
     atomic_write_json(Path(run_dir) / "metrics.json", metrics)
+    release_run_lock(run_dir)
 
 
 __all__ = [
+    "CHECKPOINTS",
+    "LOCK_NAME",
     "ChannelLogger",
-    "Checkpointer",
     "RichProgress",
+    "check_out_dir",
+    "claim_run_dir",
+    "holds_run",
+    "lock_holder",
+    "mark_started",
     "new_run_dir",
     "read_config",
     "read_curve",
-    "save_checkpoint",
+    "release_run_lock",
+    "run_lock",
     "save_model_atomic",
+    "update_config",
     "versions_text",
     "write_curve",
     "write_metrics",

@@ -15,16 +15,29 @@ from typing import Any
 import gymnasium as gym
 
 from rqcli.channels import make_vec_env
+from rqcli.checkpoints import (
+    Checkpointer,
+    DivergenceGuard,
+    SafeInterrupt,
+    check_extension,
+    diverged,
+    interrupted,
+    read_checkpoint,
+    verify_checkpoint,
+)
 from rqcli.config import algo_kwargs, resolve_hyperparams, schedule_specs, yaml_safe
 from rqcli.errors import RQError
 from rqcli.runs import (
+    CHECKPOINTS,
     ChannelLogger,
-    Checkpointer,
     RichProgress,
-    new_run_dir,
+    claim_run_dir,
+    mark_started,
     read_config,
     read_curve,
+    run_lock,
     save_model_atomic,
+    update_config,
     write_curve,
     write_metrics,
     write_run_files,
@@ -35,6 +48,7 @@ from rqcli.tasks import Task, get_task
 RL_ALGOS = ("soft-dqn", "dqn", "ppo", "a2c", "sac", "td3")
 DISCRETE_ONLY = {"soft-dqn", "dqn"}
 CONTINUOUS_ONLY = {"sac", "td3"}
+DIVERGENCE_CHECK_EVERY = 1000  # env steps between checks of losses and parameters
 
 
 @dataclass
@@ -87,14 +101,18 @@ def build_callbacks(
     eval_freq: int | None = None,
     eval_episodes: int = 10,
 ):
+    """Channel logging, progress, the divergence guard, Ctrl-C at a rollout's start,
+    checkpoints and periodic evaluation (in the order SB3 calls them)."""
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
 
     logger_cb = ChannelLogger(curve=curve)
+    guard = DivergenceGuard(DIVERGENCE_CHECK_EVERY)
     cbs: list = [logger_cb]
     if progress:
         cbs.append(RichProgress(total, description, logger_cb, channel=channel))
+    cbs += [guard, SafeInterrupt()]
     if checkpoint_every:
-        cbs.append(Checkpointer(run_dir, checkpoint_every, logger_cb))
+        cbs.append(Checkpointer(run_dir, checkpoint_every, logger_cb, guard=guard))
     if eval_env is not None and eval_freq:
         cbs.append(
             EvalCallback(
@@ -147,12 +165,6 @@ def train_prior(
     total = int(timesteps if timesteps is not None else hp_resolved.get("n_timesteps", 1e5))
     hp_resolved["n_timesteps"] = total
     n_envs = int(hp_resolved.get("n_envs", 1))
-    run_dir = Path(out) if out else new_run_dir(runs_root, task.name, algo, seed)
-    if out and (run_dir / "model.zip").exists():
-        raise RQError(
-            f"{run_dir} already holds a model.zip; choose another --out or use --resume {run_dir}"
-        )
-    run_dir.mkdir(parents=True, exist_ok=True)
     config = {
         "kind": "prior",
         "method": "rl",
@@ -166,44 +178,48 @@ def train_prior(
         "env_config": yaml_safe(task.config) if task.config else None,
         "checkpoint_every": checkpoint_every,
     }
-    write_run_files(run_dir, config, command)
-    env = make_vec_env(
-        task, channel="basic", n_envs=n_envs, seed=seed, subprocess=task.family == "highway"
-    )
-    action_dim = env.action_space.shape[0] if isinstance(env.action_space, gym.spaces.Box) else None
-    kwargs = algo_kwargs(hp_resolved, action_dim)
-    policy = hp_resolved.get("policy", "MlpPolicy")
-    try:
-        model = cls(
-            policy,
-            env,
-            seed=seed,
-            verbose=0,
-            tensorboard_log=str(run_dir / "tb"),
-            device="cpu",
-            **kwargs,
+    with claim_run_dir(out, runs_root, task.name, algo, seed, command) as run_dir:
+        # a set-up failure (bad --hp) removes what the claim made
+        write_run_files(run_dir, config, command)
+        env = make_vec_env(
+            task, channel="basic", n_envs=n_envs, seed=seed, subprocess=task.family == "highway"
         )
-    except TypeError as exc:
-        raise RQError(f"bad hyperparameter for {algo}: {exc}") from None
-    model.rq_hyperparams = (
-        {"eval_freq": hp_resolved["eval_freq"]} if "eval_freq" in hp_resolved else {}
-    )
-    model.rq_schedules = schedule_specs(hp_resolved)
-    return _learn(
-        model,
-        run_dir,
-        task,
-        total,
-        seed,
-        algo,
-        progress,
-        checkpoint_every,
-        eval_episodes,
-        reset=True,
-        curve=None,
-        addon=None,
-        channel="basic",
-    )
+        action_dim = (
+            env.action_space.shape[0] if isinstance(env.action_space, gym.spaces.Box) else None
+        )
+        kwargs = algo_kwargs(hp_resolved, action_dim)
+        policy = hp_resolved.get("policy", "MlpPolicy")
+        try:
+            model = cls(
+                policy,
+                env,
+                seed=seed,
+                verbose=0,
+                tensorboard_log=str(run_dir / "tb"),
+                device="cpu",
+                **kwargs,
+            )
+        except TypeError as exc:
+            raise RQError(f"bad hyperparameter for {algo}: {exc}") from None
+        model.rq_hyperparams = (
+            {"eval_freq": hp_resolved["eval_freq"]} if "eval_freq" in hp_resolved else {}
+        )
+        model.rq_schedules = schedule_specs(hp_resolved)
+        return _learn(
+            model,
+            run_dir,
+            task,
+            total,
+            seed,
+            algo,
+            progress,
+            checkpoint_every,
+            eval_episodes,
+            reset=True,
+            curve=None,
+            addon=None,
+            channel="basic",
+        )
 
 
 def _learn(
@@ -221,64 +237,84 @@ def _learn(
     addon,
     channel: str,
     best_model: bool = True,
+    extra_callbacks: list | None = None,
 ) -> RunResult:
-    eval_env = None
-    eval_freq = None
-    if best_model:
-        eval_env = make_vec_env(task, addon, channel=channel, n_envs=1, seed=seed + 100_000)
-        n_envs = model.get_env().num_envs
-        hp = getattr(model, "rq_hyperparams", {}) or {}
-        every = int(hp.get("eval_freq", max(total // 10, 5000)))  # env steps between evaluations
-        eval_freq = max(every // n_envs, 1)
-    callbacks, logger_cb = build_callbacks(
-        run_dir,
-        total,
-        f"{task.name} {algo}",
-        channel,
-        progress,
-        checkpoint_every,
-        curve=curve,
-        eval_env=eval_env,
-        eval_freq=eval_freq,
-        eval_episodes=5,
-    )
-    freq = getattr(model, "train_freq", None)
-    if freq is not None and hasattr(freq, "unit"):  # JSON copy: the zip's pickled one is never read
-        model.rq_train_freq = [int(freq.frequency), str(freq.unit.value)]
-    start = time.time()
-    remaining = total - (0 if reset else model.num_timesteps)
-    try:
-        model.learn(
-            total_timesteps=max(remaining, 0),
-            callback=callbacks,
-            reset_num_timesteps=reset,
-            tb_log_name=algo,
-            progress_bar=False,
+    """Train ``model`` to ``total`` steps in ``run_dir`` (locked), then write model.zip, the
+    learning curve and metrics.json. Ctrl-C saves a checkpoint and raises TrainingInterrupted
+    (a KeyboardInterrupt: exit 130); a diverging run raises RQError, keeping the last good
+    checkpoint (rqcli/checkpoints.py)."""
+    with run_lock(run_dir, ends_claim=True):
+        mark_started(run_dir)  # from here on a failure keeps the directory
+        eval_env = None
+        eval_freq = None
+        if best_model:
+            eval_env = make_vec_env(task, addon, channel=channel, n_envs=1, seed=seed + 100_000)
+            n_envs = model.get_env().num_envs
+            hp = getattr(model, "rq_hyperparams", {}) or {}
+            # env steps between evaluations
+            every = int(hp.get("eval_freq", max(total // 10, 5000)))
+            eval_freq = max(every // n_envs, 1)
+        callbacks, logger_cb = build_callbacks(
+            run_dir,
+            total,
+            f"{task.name} {algo}",
+            channel,
+            progress,
+            checkpoint_every,
+            curve=curve,
+            eval_env=eval_env,
+            eval_freq=eval_freq,
+            eval_episodes=5,
         )
-    except KeyboardInterrupt:
-        from rqcli.runs import save_checkpoint
-
-        save_checkpoint(model, run_dir / "checkpoints", logger_cb.curve)
-        raise RQError(
-            f"interrupted at {model.num_timesteps} steps; checkpoint saved, continue with --resume {run_dir}"
-        ) from None
-    wall = time.time() - start
-    model_path = run_dir / "model.zip"
-    save_model_atomic(model, model_path)
-    write_curve(run_dir / "learning_curve.csv", logger_cb.curve)
-    metrics = {
-        "task": task.name,
-        "algo": algo,
-        "seed": seed,
-        "timesteps": int(model.num_timesteps),
-        "train_wall_time_s": round(wall, 2),
-        "train_episodes": len(logger_cb.curve),
-        "eval": final_evaluation(model, task, addon=addon, episodes=eval_episodes)
-        if eval_episodes
-        else None,
-    }
-    write_metrics(run_dir, metrics)
-    return RunResult(run_dir, model_path, metrics, wall)
+        callbacks.callbacks.extend(extra_callbacks or [])  # e.g. EvalCurve (rqcli/eval_curve.py)
+        freq = getattr(model, "train_freq", None)
+        # JSON copy: the zip's pickled one is never read
+        if freq is not None and hasattr(freq, "unit"):
+            model.rq_train_freq = [int(freq.frequency), str(freq.unit.value)]
+        guard, safe = (
+            next(cb for cb in callbacks.callbacks if isinstance(cb, kind))
+            for kind in (DivergenceGuard, SafeInterrupt)
+        )
+        start = time.time()
+        remaining = total - (0 if reset else model.num_timesteps)
+        safe.install()
+        try:
+            model.learn(
+                total_timesteps=max(remaining, 0),
+                callback=callbacks,
+                reset_num_timesteps=reset,
+                tb_log_name=algo,
+                progress_bar=False,
+            )
+        except KeyboardInterrupt:
+            raise interrupted(model, run_dir, logger_cb.curve, guard, safe.at_once) from None
+        except Exception:
+            if guard.check() is None:  # e.g. sampling from NaN probabilities fails before a check
+                raise
+        finally:
+            safe.restore()
+            for cb in callbacks.callbacks:
+                if isinstance(cb, RichProgress):
+                    cb.close()
+        if guard.check() is not None:
+            raise diverged(guard, run_dir) from None
+        wall = time.time() - start
+        model_path = run_dir / "model.zip"
+        save_model_atomic(model, model_path)
+        write_curve(run_dir / "learning_curve.csv", logger_cb.curve)
+        metrics = {
+            "task": task.name,
+            "algo": algo,
+            "seed": seed,
+            "timesteps": int(model.num_timesteps),
+            "train_wall_time_s": round(wall, 2),
+            "train_episodes": len(logger_cb.curve),
+            "eval": final_evaluation(model, task, addon=addon, episodes=eval_episodes)
+            if eval_episodes
+            else None,
+        }
+        write_metrics(run_dir, metrics)
+        return RunResult(run_dir, model_path, metrics, wall)
 
 
 def resume(
@@ -286,62 +322,107 @@ def resume(
     progress: bool = True,
     extra_timesteps: int | None = None,
     eval_episodes: int = 20,
+    prior: str | Path | None = None,
+    addon: str | Path | None = None,
+    command: list[str] | None = None,
 ) -> RunResult:
-    """Continue an interrupted run from ``checkpoints/`` (model + replay buffer)."""
+    """Continue an interrupted run from ``checkpoints/`` (model + replay buffer of one save,
+    checked against ``state.json``). Refused: a finished run (it has model.zip) unless
+    ``extra_timesteps`` extends it from its final checkpoint; a ``prior`` or ``addon`` other
+    than the run's (by sha256 / definition); a recorded add-on file that changed since."""
     run_dir = Path(run_dir)
     config = read_config(run_dir)
-    ckpt = run_dir / "checkpoints"
-    if not (ckpt / "model.zip").exists():
-        raise RQError(
-            f"{run_dir} has no checkpoint to resume from (train with --checkpoint-every N)"
+    missing = [k for k in ("task", "algo", "seed", "timesteps") if k not in config]
+    if missing:
+        raise RQError(f"{run_dir}/config.yaml lacks {', '.join(missing)}: not a resumable run")
+    if extra_timesteps is not None and int(extra_timesteps) < 0:
+        raise RQError(f"extra timesteps must be >= 0, got {extra_timesteps}")
+    with run_lock(run_dir, command):
+        ckpt = run_dir / CHECKPOINTS
+        state = read_checkpoint(ckpt)
+        if state is None:
+            raise RQError(
+                f"{run_dir} has no checkpoint to resume from (train with --checkpoint-every N)"
+            )
+        task = get_task(config["task"])
+        addon_obj = _resume_inputs(run_dir, config, task, prior, addon)
+        if (run_dir / "model.zip").exists():
+            from rqcli.zipdata import read_zip_data
+
+            done = read_zip_data(run_dir / "model.zip").get("num_timesteps")
+            check_extension(run_dir, state, done, extra_timesteps)
+        total = int(config["timesteps"]) + int(extra_timesteps or 0)
+        if extra_timesteps:
+            update_config(run_dir, {**config, "timesteps": total}, command)
+        n_envs = int((config.get("hyperparams") or {}).get("n_envs", 1))
+        channel = config.get("channel", "basic")
+        env = make_vec_env(
+            task,
+            addon_obj,
+            channel=channel,
+            n_envs=n_envs,
+            seed=int(config["seed"]),
+            subprocess=task.family == "highway",
         )
-    task = get_task(config["task"])
-    algo = config["algo"]
-    total = int(config["timesteps"]) + int(extra_timesteps or 0)
-    if extra_timesteps:
-        from rqcli.runs import write_run_files
+        from rqcli.serialization import load_model
 
-        write_run_files(run_dir, {**config, "timesteps": total})
-    n_envs = int(config.get("hyperparams", {}).get("n_envs", 1))
-    addon = None
-    if config.get("addon"):
-        from rqcli.addons import load_addon
+        model = load_model(
+            ckpt / "model.zip",
+            task,
+            algo=config["algo"],
+            env=env,
+            tensorboard_log=str(run_dir / "tb"),
+        )
+        if (ckpt / "replay_buffer.pkl").exists() and hasattr(model, "load_replay_buffer"):
+            model.load_replay_buffer(ckpt / "replay_buffer.pkl")
+        verify_checkpoint(model, state, ckpt)
+        result = _learn(
+            model,
+            run_dir,
+            task,
+            total,
+            int(config["seed"]),
+            config["algo"],
+            progress,
+            config.get("checkpoint_every"),
+            eval_episodes,
+            reset=False,
+            curve=read_curve(ckpt / "learning_curve.csv"),
+            addon=addon_obj,
+            channel=channel,
+            best_model=config.get("kind") == "prior",
+        )
+        if config.get("prior_scale"):
+            result.metrics["prior_scale"] = config["prior_scale"]
+            write_metrics(run_dir, result.metrics)
+        return result
 
-        addon = load_addon(config["addon"], task)
-    channel = config.get("channel", "basic")
-    env = make_vec_env(
-        task,
-        addon,
-        channel=channel,
-        n_envs=n_envs,
-        seed=int(config["seed"]),
-        subprocess=task.family == "highway",
-    )
-    from rqcli.serialization import load_model
 
-    model = load_model(
-        ckpt / "model.zip", task, algo=algo, env=env, tensorboard_log=str(run_dir / "tb")
-    )
-    if (ckpt / "replay_buffer.pkl").exists() and hasattr(model, "load_replay_buffer"):
-        model.load_replay_buffer(ckpt / "replay_buffer.pkl")
-    curve = read_curve(ckpt / "learning_curve.csv")
-    result = _learn(
-        model,
-        run_dir,
-        task,
-        total,
-        int(config["seed"]),
-        algo,
-        progress,
-        config.get("checkpoint_every"),
-        eval_episodes,
-        reset=False,
-        curve=curve,
-        addon=addon,
-        channel=channel,
-        best_model=config.get("kind") == "prior",
-    )
-    if config.get("prior_scale"):
-        result.metrics["prior_scale"] = config["prior_scale"]
-        write_metrics(run_dir, result.metrics)
-    return result
+def _resume_inputs(run_dir: Path, config: dict, task: Task, prior, addon):
+    """The run's add-on (loaded), after checking ``prior``/``addon`` (when given) and the
+    recorded add-on file against what the run was trained with."""
+    from rqcli.addons import load_addon
+    from rqcli.serialization import file_hash
+
+    new_run = "resume with the run's own, or start a new run with another --out"
+    if prior is not None and not Path(prior).is_file():
+        raise RQError(f"prior not found: {prior}")
+    if prior is not None and file_hash(prior) != config.get("prior_sha256"):
+        raise RQError(
+            f"{prior} is not the prior of {run_dir} ({config.get('prior') or 'none'}, "
+            f"sha256 {str(config.get('prior_sha256'))[:12]}); {new_run}"
+        )
+    if not config.get("addon"):
+        if addon is not None:
+            raise RQError(f"{run_dir} was trained without an add-on; resume it without one")
+        return None
+    addon_obj = load_addon(addon if addon is not None else config["addon"], task)
+    sha, definition = config.get("addon_sha256"), config.get("addon_definition")
+    if (sha and file_hash(addon_obj.path) != sha) or (
+        definition and addon_obj.describe() != definition
+    ):
+        raise RQError(
+            f"the add-on {addon_obj.path} ({addon_obj.describe()}) is not the one {run_dir} was "
+            f"trained with ({config['addon']}: {definition}); {new_run}"
+        )
+    return addon_obj

@@ -20,7 +20,7 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 "$VENV/bin/python" -m pip install -q --upgrade pip
 "$VENV/bin/python" -m pip install -q -c constraints.txt torch
-"$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[dev,stats]"
+"$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[dev,stats,ray]"
 "$VENV/bin/python" -m pip install -q --no-deps -c constraints.txt imitation==1.0.1
 touch "$VENV/.installed"
 echo "rq installed in $VENV in $(( $(date +%s) - start )) s"

@@ -429,7 +429,7 @@ def test_bad_priors_and_addons(tmp_path, priors):
     out = tmp_path / "g"
     out.mkdir()
     (out / "model.zip").write_bytes(b"old")
-    with pytest.raises(RQError, match="already holds a model.zip"):
+    with pytest.raises(RQError, match="already holds a run"):
         customize(priors["soft"], CART_ADDON, out=out, progress=False)
     assert (out / "model.zip").read_bytes() == b"old"
 

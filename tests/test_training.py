@@ -389,7 +389,7 @@ def test_existing_model_zip_in_out_is_an_error(tmp_path):
     out = tmp_path / "run"
     out.mkdir()
     (out / "model.zip").write_bytes(b"keep me")
-    with pytest.raises(RQError, match="already holds a model.zip"):
+    with pytest.raises(RQError, match="already holds a run"):
         train_prior("cartpole", "soft-dqn", timesteps=10, eval_episodes=0, progress=False, out=out)
     assert (out / "model.zip").read_bytes() == b"keep me"
 

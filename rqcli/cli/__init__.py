@@ -6,6 +6,20 @@ the ``*_commands`` modules, grouped by what they do, in the order ``rq --help`` 
 
 # isort: skip_file
 from rqcli.cli.app import app, main
-from rqcli.cli import inspect_commands, train_commands, eval_commands, compare_commands
+from rqcli.cli import (
+    inspect_commands,
+    train_commands,
+    eval_commands,
+    compare_commands,
+    sweep_commands,
+)
 
-__all__ = ["app", "main", "inspect_commands", "train_commands", "eval_commands", "compare_commands"]
+__all__ = [
+    "app",
+    "main",
+    "inspect_commands",
+    "train_commands",
+    "eval_commands",
+    "compare_commands",
+    "sweep_commands",
+]

@@ -32,6 +32,9 @@ HpOption = Annotated[
     typer.Option("--hp", help="Override a hyperparameter: key=value (repeatable)."),
 ]
 ConfigOption = Annotated[Path | None, typer.Option(help="YAML file of hyperparameters.")]
+ExtraStepsOption = Annotated[
+    int | None, typer.Option(help="With --resume: train N more env steps than the run's budget.")
+]
 CheckpointOption = Annotated[
     int | None, typer.Option(help="Save model + replay buffer every N steps.")
 ]
@@ -152,9 +155,11 @@ def main() -> None:
         err_console.print(f"[red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
     except (typer.Exit, SystemExit) as exc:
+        if isinstance(exc.__cause__, KeyboardInterrupt) and str(exc.__cause__):
+            err_console.print(f"interrupted: {escape(str(exc.__cause__))}", soft_wrap=True)
         sys.exit(getattr(exc, "exit_code", getattr(exc, "code", 0)))
-    except KeyboardInterrupt:
-        err_console.print("interrupted")
+    except KeyboardInterrupt as exc:
+        err_console.print(f"interrupted: {escape(str(exc))}" if str(exc) else "interrupted")
         sys.exit(130)
     except usage_errors as exc:  # usage errors: click's own one-line message, exit 2
         if debug:

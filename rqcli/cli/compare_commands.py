@@ -155,9 +155,26 @@ def compare_cmd(
         int | None,
         typer.Option(help="Checkpoint trained runs every N steps; a rerun continues from them."),
     ] = None,
+    backend: Annotated[
+        str, typer.Option(help="Where the units run: local (this machine) or ray (a Ray cluster).")
+    ] = "local",
+    address: Annotated[
+        str | None,
+        typer.Option(help="Ray cluster HOST:PORT or 'auto' (default: start a local Ray)."),
+    ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            help="Units at once: local processes (default 1 = in this process) or the local "
+            "Ray's CPUs (default: all cores)."
+        ),
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print results.json on stdout.")] = False,
 ) -> None:
-    """Prior vs residual vs the baselines of appendix F, same budget, same evaluation episodes."""
+    """Prior vs residual vs the baselines of appendix F, same budget, same evaluation episodes.
+
+    Units run in this process, in a local process pool (--workers K) or as Ray tasks
+    (--backend ray [--address HOST:PORT]); <out>/status.json shows each unit's state."""
     from rqcli.comparison import compare, make_progress
 
     kw = dict(
@@ -173,6 +190,9 @@ def compare_cmd(
         mcts_kwargs={"iterations": mcts_iterations, "horizon": mcts_horizon},
         mcts_episodes=mcts_episodes,
         checkpoint_every=checkpoint_every,
+        backend=backend,
+        workers=workers,
+        address=address,
     )
     if as_json:
         print_json(compare(task, prior, addon, progress=None, **kw))

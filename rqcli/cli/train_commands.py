@@ -11,6 +11,7 @@ from rqcli.cli.app import (
     CheckpointOption,
     ConfigOption,
     EvalEpisodesOption,
+    ExtraStepsOption,
     HpOption,
     LoadBestOption,
     LoadCheckpointOption,
@@ -57,6 +58,7 @@ def train_prior_cmd(
     resume: Annotated[
         Path | None, typer.Option(help="Continue an interrupted run directory.")
     ] = None,
+    extra_timesteps: ExtraStepsOption = None,
     eval_episodes: EvalEpisodesOption = 20,
     as_json: MetricsJsonOption = False,
 ) -> None:
@@ -66,7 +68,9 @@ def train_prior_cmd(
     progress = not as_json
     overrides = training_overrides(hp, demo_episodes)
     if resume is not None:
-        result = training.resume(resume, progress=progress, eval_episodes=eval_episodes)
+        result = training.resume(
+            resume, progress=progress, eval_episodes=eval_episodes, extra_timesteps=extra_timesteps
+        )
     elif method == "rl":
         result = training.train_prior(
             task,
@@ -206,6 +210,7 @@ def customize(
     resume: Annotated[
         Path | None, typer.Option(help="Continue an interrupted customization run.")
     ] = None,
+    extra_timesteps: ExtraStepsOption = None,
     eval_episodes: EvalEpisodesOption = 20,
     as_json: MetricsJsonOption = False,
     load_final: LoadFinalOption = False,
@@ -216,12 +221,18 @@ def customize(
     from rqcli import customization as lib
     from rqcli import training
 
-    if resume is not None:
-        _report_run(
-            training.resume(resume, progress=not as_json, eval_episodes=eval_episodes), as_json
-        )
-        return
     prior = resolve_model(prior, load_final, load_best, load_checkpoint)
+    if resume is not None:
+        result = training.resume(
+            resume,
+            progress=not as_json,
+            eval_episodes=eval_episodes,
+            extra_timesteps=extra_timesteps,
+            prior=prior,  # refused if it is not the run's prior (sha256)
+            addon=addon,
+        )
+        _report_run(result, as_json)
+        return
 
     from rqcli.omega import scale_summary
 

@@ -35,7 +35,13 @@ The modules, in import order (each imports only those before it):
 - :mod:`~rqcli.comparison.plots`: the PNGs;
 - :mod:`~rqcli.comparison.progress`: the progress bar / callback;
 - :mod:`~rqcli.comparison.inputs`: input checks, loading, the planner's settings;
-- :mod:`~rqcli.comparison.runner`: :func:`compare` and the units it runs.
+- :mod:`~rqcli.comparison.execute`: one unit as plain data (``UnitSpec``) and ``run_unit``;
+- :mod:`~rqcli.comparison.runner`: :func:`compare`, the units as jobs on a backend.
+
+**Backends** (:mod:`rqcli.backends`, ``docs/scaling.md``): the units are independent and run
+in this process (default), in a local process pool (``workers=K``) or as Ray tasks
+(``backend="ray"``, ``address=...``), with the same results; ``<out>/status.json`` holds every
+unit's state (queued / running on node N / retrying / done / failed).
 """
 
 from rqcli.comparison.methods import (

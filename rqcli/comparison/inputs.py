@@ -134,11 +134,17 @@ def check_mcts_keys(mcts_kwargs: Mapping[str, Any] | None) -> None:
         )
 
 
-def out_dir(out: str | os.PathLike) -> Path:
-    """``out`` as a Path, with ``out/runs`` created (``out`` must be a directory if it exists)."""
+def check_out(out: str | os.PathLike) -> Path:
+    """``out`` as a Path (it must be a directory if it exists); nothing is created yet."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise RQError(f"--out {out} exists and is not a directory")
+    return out
+
+
+def out_dir(out: str | os.PathLike) -> Path:
+    """``out`` as a Path, with ``out/runs`` created (``out`` must be a directory if it exists)."""
+    out = check_out(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     return out
 
@@ -178,10 +184,10 @@ def mcts_settings(
         _check_positive_int(settings[key], f"MCTS {key}")
     if settings["max_steps"] is not None:
         _check_positive_int(settings["max_steps"], "MCTS max_steps")
-    return settings, _plan_settings(settings)
+    return settings, plan_settings(settings)
 
 
-def _plan_settings(s: Mapping[str, Any]) -> PlanSettings:
+def plan_settings(s: Mapping[str, Any]) -> PlanSettings:
     """``mcts_kwargs``-style settings -> PlanSettings (``naive=True`` is strategy ``replay``)."""
     from rqcli.planning.settings import PlanSettings
 

@@ -16,7 +16,16 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-REWARDS_DIR = Path(__file__).resolve().parents[2] / "rewards"
+
+def _rewards_dir() -> Path:
+    """The shipped add-ons: ``rqcli/rewards/`` in an installed wheel (package data mapped from
+    the checkout's top-level ``rewards/``, see pyproject.toml), else the checkout's ``rewards/``."""
+    package = Path(__file__).resolve().parents[1]
+    installed = package / "rewards"
+    return installed if installed.is_dir() else package.parent / "rewards"
+
+
+REWARDS_DIR = _rewards_dir()
 
 # features(env_unwrapped, obs, action, next_obs, env_reward, info) -> {name: value}
 FeatureFn = Callable[[Any, Any, Any, Any, float, dict], dict[str, float]]

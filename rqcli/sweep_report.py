@@ -1,0 +1,244 @@
+"""The basic-vs-add-on front of a sweep over omega': statistics, the knee, front.md and front.png.
+
+Each sweep point is one omega' (and its alpha_hat), trained with several seeds and evaluated on
+the same episodes. Per point and seed: the basic return, the success rate and the add-on return
+per step (``addon_return / length``: the add-on's rate, comparable across episode lengths). Over
+seeds: the mean and a 95 % percentile-bootstrap interval of the mean (rliable's estimator for
+one task: resample the seeds). The knee is the point farthest above the chord between the two
+ends of the front (Kneedle, on axes scaled to [0, 1]): past it, more add-on costs more basic
+return per unit than before it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rqcli.io_utils import atomic_output
+
+CONFIDENCE = 0.95
+REPS = 2000
+
+
+def mean_interval(values: Sequence[float], reps: int = REPS, seed: int = 0) -> dict[str, Any]:
+    """Mean of per-seed values and its percentile-bootstrap CONFIDENCE interval."""
+    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=np.float64)
+    if x.size == 0:
+        return {"mean": None, "ci": [None, None], "n": 0}
+    if x.size == 1:
+        return {"mean": float(x[0]), "ci": [float(x[0]), float(x[0])], "n": 1}
+    rng = np.random.default_rng(seed)
+    means = rng.choice(x, size=(reps, x.size), replace=True).mean(axis=1)
+    lo, hi = np.percentile(means, [50 * (1 - CONFIDENCE), 100 - 50 * (1 - CONFIDENCE)])
+    return {"mean": float(x.mean()), "ci": [float(lo), float(hi)], "n": int(x.size)}
+
+
+def point_values(summary: Mapping[str, Any]) -> dict[str, float | None]:
+    """One evaluation summary -> basic return, success, add-on return and add-on per step."""
+    length = (summary.get("length") or {}).get("mean") or 0.0
+    addon = (summary.get("addon_return") or {}).get("mean")
+    return {
+        "basic_return": (summary.get("basic_return") or {}).get("mean"),
+        "success": summary.get("success_rate"),
+        "addon_return": addon,
+        "addon_per_step": addon / length if addon is not None and length else None,
+    }
+
+
+def knee_index(xs: Sequence[float], ys: Sequence[float]) -> int | None:
+    """Kneedle: the index farthest above the chord from the first to the last point (axes
+    scaled to [0, 1]); None for fewer than 3 points or a flat front."""
+    if len(xs) < 3:
+        return None
+    x, y = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
+    span_x, span_y = np.ptp(x), np.ptp(y)
+    if span_x == 0 or span_y == 0:
+        return None
+    xn, yn = (x - x.min()) / span_x, (y - y.min()) / span_y
+    (x0, y0), (x1, y1) = (xn[0], yn[0]), (xn[-1], yn[-1])
+    # signed distance to the chord; the knee bulges toward more add-on AND more basic return
+    dist = ((x1 - x0) * (yn - y0) - (y1 - y0) * (xn - x0)) / math.hypot(x1 - x0, y1 - y0)
+    inner = dist[1:-1]
+    if not len(inner):
+        return None
+    best = int(np.argmax(np.abs(inner))) + 1
+    return best if abs(dist[best]) > 1e-9 else None
+
+
+def build_front(
+    points: Sequence[Mapping[str, Any]],
+    prior: Mapping[str, Any] | None,
+    full: Sequence[Mapping[str, Any]] = (),
+) -> dict[str, Any]:
+    """``points``: one dict per (omega', seed) with ``omega_prime``, ``alpha_hat``, ``seed`` and
+    the evaluation ``summary``; ``prior``: the prior's summary; ``full``: RL-full summaries."""
+    by_w: dict[float, list[Mapping[str, Any]]] = {}
+    for p in points:
+        by_w.setdefault(float(p["omega_prime"]), []).append(p)
+    rows = []
+    for w in sorted(by_w):
+        runs = by_w[w]
+        vals = [point_values(r["summary"]) for r in runs]
+        row = {
+            "omega_prime": w,
+            "alpha_hat": runs[0].get("alpha_hat"),
+            "label": runs[0].get("label"),
+            "seeds": [r["seed"] for r in runs],
+        }
+        for key in ("basic_return", "success", "addon_return", "addon_per_step"):
+            row[key] = mean_interval([v[key] for v in vals if v[key] is not None])
+        rows.append(row)
+    out: dict[str, Any] = {"confidence": CONFIDENCE, "points": rows, "knee": None}
+    usable = [r for r in rows if r["addon_per_step"]["mean"] is not None]
+    k = knee_index(
+        [r["addon_per_step"]["mean"] for r in usable], [r["basic_return"]["mean"] for r in usable]
+    )
+    if k is not None:
+        out["knee"] = usable[k]["omega_prime"]
+    if prior is not None:
+        out["prior"] = point_values(prior)
+    if full:
+        vals = [point_values(s) for s in full]
+        out["full"] = {
+            key: mean_interval([v[key] for v in vals if v[key] is not None])
+            for key in ("basic_return", "success", "addon_return", "addon_per_step")
+        }
+    return out
+
+
+def _fmt(stat: Mapping[str, Any] | None, digits: int = 3, pct: bool = False) -> str:
+    if not stat or stat.get("mean") is None:
+        return "-"
+    scale = 100.0 if pct else 1.0
+    lo, hi = stat["ci"]
+    unit = "%" if pct else ""
+    return f"{scale * stat['mean']:.{digits}g}{unit} [{scale * lo:.{digits}g}, {scale * hi:.{digits}g}]"
+
+
+def front_markdown(front: Mapping[str, Any], title: str, settings_lines: Sequence[str]) -> str:
+    lines = [f"# {title}", "", *settings_lines, ""]
+    lines += [
+        "| omega' | alpha_hat | seeds | success | basic return | add-on per step | add-on return |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    prior = front.get("prior")
+    if prior:
+        success = "-" if prior["success"] is None else f"{100 * prior['success']:.1f}%"
+        lines.append(
+            f"| prior | - | - | {success} | "
+            f"{prior['basic_return']:.4g} | {prior['addon_per_step']:.4g} | {prior['addon_return']:.4g} |"
+        )
+    for r in front["points"]:
+        knee = " **(knee)**" if front.get("knee") == r["omega_prime"] else ""
+        label = f"{r['omega_prime']:.4g}" + (f" ({r['label']})" if r.get("label") else "") + knee
+        lines.append(
+            f"| {label} | {r['alpha_hat']} | {len(r['seeds'])} | {_fmt(r['success'], 3, pct=True)} | "
+            f"{_fmt(r['basic_return'], 4)} | {_fmt(r['addon_per_step'])} | {_fmt(r['addon_return'], 4)} |"
+        )
+    full = front.get("full")
+    if full:
+        lines.append(
+            f"| RL full (r + r_R) | - | {full['basic_return']['n']} | {_fmt(full['success'], 3, pct=True)} | "
+            f"{_fmt(full['basic_return'], 4)} | {_fmt(full['addon_per_step'])} | {_fmt(full['addon_return'], 4)} |"
+        )
+    lines += [
+        "",
+        f"Mean over seeds [{int(100 * front['confidence'])} % percentile-bootstrap interval over "
+        "seeds]. Add-on per step = add-on return / episode length. The knee: the point farthest "
+        "above the chord between the two ends of the front (axes scaled to [0, 1]).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def front_plot(front: Mapping[str, Any], path: str | Path, title: str) -> Path:
+    """Basic return against add-on per step: one point per omega' with 95 % intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in front["points"] if r["addon_per_step"]["mean"] is not None]
+    fig, ax = plt.subplots(figsize=(7, 4.8), dpi=120)
+    xs = [r["addon_per_step"]["mean"] for r in rows]
+    ys = [r["basic_return"]["mean"] for r in rows]
+    xerr = np.array(
+        [
+            [x - r["addon_per_step"]["ci"][0], r["addon_per_step"]["ci"][1] - x]
+            for x, r in zip(xs, rows, strict=True)
+        ]
+    ).T
+    yerr = np.array(
+        [
+            [y - r["basic_return"]["ci"][0], r["basic_return"]["ci"][1] - y]
+            for y, r in zip(ys, rows, strict=True)
+        ]
+    ).T
+    ax.plot(xs, ys, "-", color="#888888", lw=1, zorder=1)
+    ax.errorbar(
+        xs,
+        ys,
+        xerr=xerr,
+        yerr=yerr,
+        fmt="o",
+        color="#1f77b4",
+        capsize=3,
+        zorder=2,
+        label="residual, one point per omega'",
+    )
+    for x, y, r in zip(xs, ys, rows, strict=True):
+        ax.annotate(
+            f"ω'={r['omega_prime']:.3g}",
+            (x, y),
+            textcoords="offset points",
+            xytext=(6, 6),
+            fontsize=8,
+        )
+    if front.get("knee") is not None:
+        k = next(r for r in rows if r["omega_prime"] == front["knee"])
+        ax.scatter(
+            [k["addon_per_step"]["mean"]],
+            [k["basic_return"]["mean"]],
+            s=260,
+            facecolors="none",
+            edgecolors="#d62728",
+            lw=2,
+            zorder=3,
+            label="knee",
+        )
+    prior = front.get("prior")
+    if prior and prior.get("addon_per_step") is not None:
+        ax.scatter(
+            [prior["addon_per_step"]],
+            [prior["basic_return"]],
+            marker="*",
+            s=180,
+            color="black",
+            zorder=3,
+            label="prior",
+        )
+    full = front.get("full")
+    if full and full["addon_per_step"]["mean"] is not None:
+        ax.scatter(
+            [full["addon_per_step"]["mean"]],
+            [full["basic_return"]["mean"]],
+            marker="s",
+            s=70,
+            color="#2ca02c",
+            zorder=3,
+            label="RL full (r + r_R)",
+        )
+    ax.set_xlabel("add-on reward per step (higher: more customized)")
+    ax.set_ylabel("basic return per episode")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp)
+    plt.close(fig)
+    return path
