@@ -211,7 +211,7 @@ def report(results: dict, versions: dict, wall: float) -> str:
     for name, e in results.items():
         rq = e["rq"]
         lines.append(
-            f"| {name} | {e['sb3']['mean_reward']:.2f} | {pct(rq.get('success'))} | "
+            f"| {name} | {e['sb3']['mean_reward']:.2f} | {pct(rq.get('success_rate'))} | "
             f"{fmt(rq.get('basic_return'))} | {'on' if rq.get('obs_normalization') else 'off'} |"
         )
     lines += [
@@ -233,8 +233,8 @@ def report(results: dict, versions: dict, wall: float) -> str:
         ratio = c[metric]["mean"] / p[metric]["mean"] if p[metric]["mean"] else float("nan")
         lines.append(
             f"| {name} | {metric} | {e['omega_prime']['omega_prime']:.4g} | "
-            f"{'1e5' if 'cartpole' in name else '5e4'} | {pct(p['success'])}, {fmt(p['basic_return'])}, "
-            f"{fmt(p[metric], 3)} | {pct(c['success'])}, {fmt(c['basic_return'])}, {fmt(c[metric], 3)} "
+            f"{'1e5' if 'cartpole' in name else '5e4'} | {pct(p['success_rate'])}, {fmt(p['basic_return'])}, "
+            f"{fmt(p[metric], 3)} | {pct(c['success_rate'])}, {fmt(c['basic_return'])}, {fmt(c[metric], 3)} "
             f"(**{ratio:.2f}x**) | {ref} |"
         )
     lines += ["", f"Total wall time of this invocation: {wall:.0f} s (finished stages are reused)."]

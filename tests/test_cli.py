@@ -190,6 +190,7 @@ def test_help_lists_every_command():
         "customize",
         "eval",
         "compare",
+        "sweep",
         "plan",
         "render",
         "trajectories",
