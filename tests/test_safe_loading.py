@@ -351,3 +351,17 @@ def test_no_command_runs_a_zip_pickle(tmp_path, zips):
             failed[name] = proc.stderr[-400:]
         assert not marker.exists(), f"`rq {name}` ran the zip's pickle"
     assert failed == {}
+
+
+def test_the_shipped_priors_load_through_the_safe_path():
+    """Every zip under priors/ opens without unpickling, and its card names its evaluation."""
+    shipped = sorted((REPO / "priors").glob("*/*.zip"))
+    assert shipped, "priors/ ships at least one prior"
+    for path in shipped:
+        card = json.loads(path.with_suffix(".json").read_text())
+        task = get_task(card["task"])
+        prior = load_prior(path, task)
+        obs, _ = task.make().reset(seed=0)
+        action, _ = prior.predict(np.asarray(obs)[None], deterministic=True)
+        assert task.spaces()[1].contains(action[0].astype(task.spaces()[1].dtype))
+        assert card["evaluation"]["episodes"] >= 200
