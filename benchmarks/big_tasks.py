@@ -67,6 +67,7 @@ def unit(args) -> None:
             progress=False,
             eval_every=args.eval_every,
             eval_curve_episodes=args.curve_episodes,
+            hp=list(args.hp) or None,
         )
         atomic_write_json(run / "bench_train.json", {"wall_s": time.time() - t0})
     result = evaluate(run / "model.zip", args.task, addon=args.addon, episodes=args.episodes)
@@ -86,6 +87,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--parallel", type=int, default=2)
     ap.add_argument("--tag", default="")
+    ap.add_argument(
+        "--hp", action="append", default=[], help="key=value for customize (repeatable)"
+    )
     ap.add_argument("--unit", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--method", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help=argparse.SUPPRESS)
@@ -138,6 +142,7 @@ def main() -> None:
                 str(args.episodes),
                 "--seed",
                 str(args.seed),
+                *[f"--hp={h}" for h in args.hp],
             ]
             log = open(root / f"{m}.log", "w")  # noqa: SIM115 - closed with the process
             procs.append((m, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)))
@@ -190,7 +195,10 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
         "",
         f"Command: `.venv/bin/python benchmarks/big_tasks.py --task {args.task} --prior "
         f"{args.prior} --timesteps {args.timesteps} --eval-every {args.eval_every} "
-        f"--curve-episodes {args.curve_episodes} --methods {','.join(methods)}`",
+        f"--curve-episodes {args.curve_episodes} --methods {','.join(methods)}"
+        + "".join(f" --hp {h}" for h in args.hp)
+        + (f" --tag {args.tag}" if args.tag else "")
+        + "`",
         "",
         f"Prior `{args.prior}`; add-on `{args.addon}`; every method {args.timesteps} env "
         f"steps, seed {args.seed}; {args.episodes} deterministic evaluation episodes (seeded "

@@ -327,14 +327,33 @@ def build_model(
         subprocess=task.family == "highway",
     )
     action_dim = env.action_space.shape[0] if isinstance(env.action_space, gym.spaces.Box) else None
-    special = {"omega_prime", "alpha_hat", "warmstart_steps", "warmstart_scale"}
+    special = {"omega_prime", "alpha_hat", "warmstart_steps", "warmstart_scale", "init_actor"}
     kwargs = algo_kwargs({k: v for k, v in hp.items() if k not in special}, action_dim)
     kwargs.update(seed=seed, device="cpu", tensorboard_log=str(run_dir / "tb") if run_dir else None)
     policy = hp.get("policy", "MlpPolicy")
     w, a_hat = hp["omega_prime"], hp.get("alpha_hat", 1.0)
     model = _construct(algo, policy, env, prior, w, a_hat, hp, kwargs)
     model.rq_schedules = schedule_specs(hp)  # rebuilt from text on load (zips are never unpickled)
+    if hp.get("init_actor") == "prior":
+        _init_actor_from_prior(model, prior, algo)
+    elif hp.get("init_actor") not in (None, "fresh"):
+        raise RQError(f"init_actor must be 'fresh' or 'prior', got {hp['init_actor']!r}")
     return model
+
+
+def _init_actor_from_prior(model, prior: PriorPolicy, algo: str) -> None:
+    """``--hp init_actor=prior``: pi_hat starts as the prior's own SAC/TQC actor (same network
+    shape required), so early data comes from the prior's behaviour; the paper starts fresh."""
+    actor = getattr(getattr(prior.model, "policy", None), "actor", None)
+    if algo not in ("residual-sac", "greedy-sac") or actor is None:
+        raise RQError("init_actor=prior needs a SAC/TQC prior and a SAC-based method")
+    try:
+        model.actor.load_state_dict(actor.state_dict())
+    except RuntimeError as exc:
+        raise RQError(
+            f"init_actor=prior: the prior's actor has another shape ({str(exc).splitlines()[0]}); "
+            "give the prior's net_arch with --hp policy_kwargs=..."
+        ) from None
 
 
 def _construct(algo, policy, env, prior, w, a_hat, hp, kwargs):

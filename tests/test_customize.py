@@ -535,3 +535,32 @@ def test_check_task_kept_compares_prior_and_customized_on_the_same_episodes(monk
     assert len(kept["warnings"]) == 2  # success and basic return, deterministic only
     assert "lost the task (deterministic): success 50% vs the prior's 100%" in kept["warnings"][0]
     assert kept["line"].startswith("kept the task? 7 episodes; deterministic: success 50%")
+
+
+def test_init_actor_from_the_prior(priors):
+    """--hp init_actor=prior: pi_hat starts as the prior's actor (same weights, same actions)."""
+    from rqcli.customization import build_model
+
+    prior = load_prior(priors["sac"], MOUNTAINCAR)
+    hp = {**SAC_HP, "omega_prime": 0.1, "alpha_hat": 0.1, "init_actor": "prior"}
+    model = build_model("residual-sac", MOUNTAINCAR, load_addon(MC_ADDON), prior, hp, 0, None)
+    for (name, a), b in zip(
+        model.actor.state_dict().items(), prior.model.actor.state_dict().values(), strict=True
+    ):
+        assert th.equal(a, b), name
+    obs = np.array([[-0.5, 0.0], [0.3, 0.02]], dtype=np.float32)
+    np.testing.assert_allclose(
+        model.predict(obs, deterministic=True)[0],
+        prior.predict(obs, deterministic=True)[0],
+        atol=1e-6,
+    )
+    with pytest.raises(RQError, match="init_actor must be"):
+        build_model(
+            "residual-sac",
+            MOUNTAINCAR,
+            load_addon(MC_ADDON),
+            prior,
+            {**hp, "init_actor": "x"},
+            0,
+            None,
+        )
