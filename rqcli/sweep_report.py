@@ -4,9 +4,9 @@ Each sweep point is one omega' (and its alpha_hat), trained with several seeds a
 the same episodes. Per point and seed: the basic return, the success rate and the add-on return
 per step (``addon_return / length``: the add-on's rate, comparable across episode lengths). Over
 seeds: the mean and a 95 % percentile-bootstrap interval of the mean (rliable's estimator for
-one task: resample the seeds). The knee is the point farthest above the chord between the two
-ends of the front (Kneedle, on axes scaled to [0, 1]): past it, more add-on costs more basic
-return per unit than before it.
+one task: resample the seeds). The knee is the Pareto point (no other point better on both axes)
+farthest from the chord between the two ends of the front (Kneedle, on axes scaled to [0, 1]):
+past it, more add-on costs more basic return per unit than before it.
 """
 
 from __future__ import annotations
@@ -69,6 +69,26 @@ def knee_index(xs: Sequence[float], ys: Sequence[float]) -> int | None:
     return best if abs(dist[best]) > 1e-9 else None
 
 
+def pareto_front(rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """The points no other point beats on both add-on per step and basic return (means),
+    sorted by add-on per step: the front the knee is looked for on."""
+    usable = [
+        r
+        for r in rows
+        if r["addon_per_step"]["mean"] is not None and r["basic_return"]["mean"] is not None
+    ]
+
+    def xy(r):
+        return r["addon_per_step"]["mean"], r["basic_return"]["mean"]
+
+    kept = [
+        r
+        for r in usable
+        if not any(xy(o)[0] >= xy(r)[0] and xy(o)[1] >= xy(r)[1] and xy(o) != xy(r) for o in usable)
+    ]
+    return sorted(kept, key=lambda r: xy(r)[0])
+
+
 def build_front(
     points: Sequence[Mapping[str, Any]],
     prior: Mapping[str, Any] | None,
@@ -93,12 +113,13 @@ def build_front(
             row[key] = mean_interval([v[key] for v in vals if v[key] is not None])
         rows.append(row)
     out: dict[str, Any] = {"confidence": CONFIDENCE, "points": rows, "knee": None}
-    usable = [r for r in rows if r["addon_per_step"]["mean"] is not None]
+    front = pareto_front(rows)
+    out["pareto"] = [r["omega_prime"] for r in front]
     k = knee_index(
-        [r["addon_per_step"]["mean"] for r in usable], [r["basic_return"]["mean"] for r in usable]
+        [r["addon_per_step"]["mean"] for r in front], [r["basic_return"]["mean"] for r in front]
     )
     if k is not None:
-        out["knee"] = usable[k]["omega_prime"]
+        out["knee"] = front[k]["omega_prime"]
     if prior is not None:
         out["prior"] = point_values(prior)
     if full:
@@ -148,8 +169,9 @@ def front_markdown(front: Mapping[str, Any], title: str, settings_lines: Sequenc
     lines += [
         "",
         f"Mean over seeds [{int(100 * front['confidence'])} % percentile-bootstrap interval over "
-        "seeds]. Add-on per step = add-on return / episode length. The knee: the point farthest "
-        "above the chord between the two ends of the front (axes scaled to [0, 1]).",
+        "seeds]. Add-on per step = add-on return / episode length. The knee: among the points no "
+        "other point beats on both axes, the one farthest from the chord between the two ends "
+        "(axes scaled to [0, 1]).",
     ]
     return "\n".join(lines) + "\n"
 
