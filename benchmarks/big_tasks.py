@@ -229,8 +229,12 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
         "## Steps to target",
         "",
         f"Target: 90 % of the best {metric} improvement over the prior any method reached in "
-        f"its curve ({'+' if higher else '-'}{0.9 * best:.4g} -> {metric} {target:.4g}), with "
-        f"success >= the prior's - 2 points ({pct(p_success)}). Curves: {args.curve_episodes} "
+        + (
+            f"its curve ({'+' if higher else '-'}{0.9 * best:.4g} -> {metric} {target:.4g}), with "
+            if best > 0
+            else f"its curve; none beat the prior's {metric} ({p_metric:.4g}) anywhere: no target; "
+        )
+        + f"success >= the prior's - 2 points ({pct(p_success)}). Curves: {args.curve_episodes} "
         f"deterministic episodes every {args.eval_every} steps.",
         "",
         "| method | env steps to target | wall time to target | best curve value |",
@@ -239,11 +243,15 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
     min_success = None if p_success is None else p_success - 0.02
     hits = {}
     for m in methods:
-        hit = steps_to_target(curves[m], metric, target, higher, min_success)
+        hit = steps_to_target(curves[m], metric, target, higher, min_success) if best > 0 else None
         hits[m] = hit
         vals = [r[metric] for r in curves[m] if r.get(metric) is not None]
         bestv = (max(vals) if higher else min(vals)) if vals else None
-        steps = "not reached" if hit is None else str(int(hit["timesteps"]))
+        steps = (
+            ("not reached" if best > 0 else "no target")
+            if hit is None
+            else str(int(hit["timesteps"]))
+        )
         wall_s = "-" if hit is None else "{:.0f} s".format(hit["wall_time_s"])
         best_s = "-" if bestv is None else f"{bestv:.4g}"
         lines.append(f"| {m} | {steps} | {wall_s} | {best_s} |")
