@@ -47,9 +47,11 @@ def import_graph() -> dict[str, set[str]]:
             if isinstance(node, ast.Import):
                 named |= {a.name for a in node.names}
             elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                named.add(node.module)  # ``from pkg import sub`` runs pkg too (a lazy one as well)
                 for alias in node.names:
                     sub = f"{node.module}.{alias.name}"
-                    named.add(sub if sub in mods else node.module)
+                    if sub in mods:
+                        named.add(sub)
         inside = _ancestors(name) | ({name} if path.name == "__init__.py" else set())
         edges: set[str] = set()
         for target in named:

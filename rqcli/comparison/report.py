@@ -261,12 +261,12 @@ def write_plots(
     results: dict[str, Any], units: Sequence[Unit], done: Mapping[Unit, dict], out: Path
 ) -> dict[str, str]:
     """``bars.png``, ``scatter.png`` and (when a trained run logged episodes) ``curves.png``."""
-    from rqcli.comparison import plots
+    from rqcli.comparison.plots import bars_plot, curves_plot, scatter_plot
     from rqcli.runs import read_curve
 
     files = {
-        "bars": str(plots.bars_plot(results, out / "bars.png")),
-        "scatter": str(plots.scatter_plot(results, out / "scatter.png")),
+        "bars": str(bars_plot(results, out / "bars.png")),
+        "scatter": str(scatter_plot(results, out / "scatter.png")),
     }
     curves: dict[str, list[list[dict]]] = {}
     for u in units:
@@ -282,7 +282,7 @@ def write_plots(
                 "prior": {k: prior_agg[k]["mean"] for k in ("basic_return", "addon_return")}
             }
         files["curves"] = str(
-            plots.curves_plot(
+            curves_plot(
                 curves,
                 out / "curves.png",
                 labels=METHOD_LABELS,
