@@ -239,7 +239,15 @@ def customize(
         )
     result.metrics["prior_scale"] = scale.as_dict()
     if s.eval_episodes > 0 and method != "full":
-        kept = check_task_kept(prior_obj, result.model_path, task, addon_obj, s.eval_episodes)
+        # the customized policy's deterministic row is the final evaluation just made
+        kept = check_task_kept(
+            prior_obj,
+            result.model_path,
+            task,
+            addon_obj,
+            s.eval_episodes,
+            customized_deterministic=result.metrics.get("eval"),
+        )
         result.metrics["kept_task"] = kept
         for line in kept["warnings"]:
             warnings.warn(line, TaskLossWarning, stacklevel=2)
@@ -255,10 +263,18 @@ SUCCESS_DROP = 0.05  # warn when success falls by more than 5 points ...
 BASIC_DROP = 0.05  # ... or the basic return by more than 5 % of the prior's
 
 
-def check_task_kept(prior: PriorPolicy, model_path, task: Task, addon, episodes: int) -> dict:
+def check_task_kept(
+    prior: PriorPolicy,
+    model_path,
+    task: Task,
+    addon,
+    episodes: int,
+    customized_deterministic: dict | None = None,
+) -> dict:
     """Did the customization keep the task? Success and basic return of the prior and of the
     customized policy on the same episodes (``EVAL_SEED + i``), deterministic and sampled;
-    ``warnings`` lists each drop beyond SUCCESS_DROP / BASIC_DROP, ``line`` one summary line."""
+    ``warnings`` lists each drop beyond SUCCESS_DROP / BASIC_DROP, ``line`` one summary line.
+    ``customized_deterministic``: that evaluation's summary when it was already run."""
     from rqcli.evaluation import evaluate
 
     out: dict[str, Any] = {"episodes": episodes, "warnings": []}
@@ -266,9 +282,13 @@ def check_task_kept(prior: PriorPolicy, model_path, task: Task, addon, episodes:
     for mode, deterministic in (("deterministic", True), ("stochastic", False)):
         rows = {}
         for who, model in (("prior", prior), ("customized", model_path)):
-            summary = evaluate(
-                model, task, addon=addon, episodes=episodes, deterministic=deterministic
-            )["summary"]
+            known = customized_deterministic if who == "customized" and deterministic else None
+            summary = (
+                known
+                or evaluate(
+                    model, task, addon=addon, episodes=episodes, deterministic=deterministic
+                )["summary"]
+            )
             rows[who] = {
                 "success": summary.get("success_rate"),
                 "basic_return": summary["basic_return"]["mean"],

@@ -150,7 +150,8 @@ def _checkpoint(run: Path, layout: str, n: int) -> tuple[Path, Path | None]:
 
     steps = json.loads(state.read_text()).get("num_timesteps") if state.is_file() else None
     if not path.is_file() or steps != n:
-        raise RQError(f"{run} has no checkpoint at {n} steps (its checkpoint is at {steps})")
+        have = f"its checkpoint is at {steps} steps" if steps is not None else "it has none"
+        raise RQError(f"{run} has no checkpoint at {n} steps ({have})")
     return path, None
 
 

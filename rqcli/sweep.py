@@ -130,6 +130,8 @@ def sweep(
         inp, points, seeds, timesteps, episodes, hp, prior_temperature, full, out
     )
     records = dict(done)
+    if jobs:
+        runner.start()  # an unreachable cluster fails here, before any progress is shown
     reporter = Reporter(progress, total=len(jobs), skipped=len(done), per_unit=runner.parallel)
     status = GridStatus(
         out / "status.json",
@@ -140,7 +142,6 @@ def sweep(
     outcome = "failed"
     try:
         if jobs:
-            runner.start()
             prime(jobs[0].spec, inp.task, inp.prior, inp.addon)  # in process: no second load
 
         def on_event(event) -> None:

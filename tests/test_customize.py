@@ -535,6 +535,12 @@ def test_check_task_kept_compares_prior_and_customized_on_the_same_episodes(monk
     assert len(kept["warnings"]) == 2  # success and basic return, deterministic only
     assert "lost the task (deterministic): success 50% vs the prior's 100%" in kept["warnings"][0]
     assert kept["line"].startswith("kept the task? 7 episodes; deterministic: success 50%")
+    # an evaluation already made (customize's final one) is not run again
+    calls.clear()
+    known = {"success_rate": 0.5, "basic_return": {"mean": 200.0}}
+    again = check_task_kept(prior, "custom.zip", CARTPOLE, None, 7, customized_deterministic=known)
+    assert [c[1:3] for c in calls] == [(7, True), (7, False), (7, False)]
+    assert again["deterministic"] == kept["deterministic"] and again["warnings"] == kept["warnings"]
 
 
 def test_init_actor_from_the_prior(priors):

@@ -63,18 +63,28 @@ LoadCheckpointOption = Annotated[
 ]
 
 
-def resolve_model(path: Path, load_final: bool, load_best: bool, checkpoint: int | None) -> Path:
-    """The zip a MODEL argument names (see :func:`rqcli.sources.resolve_source`); says on stderr
-    which file of a run directory it took and whether observation normalization is on."""
+def resolve_model(
+    path: Path, load_final: bool, load_best: bool, checkpoint: int | None
+) -> tuple[Path, str | None]:
+    """The zip a MODEL argument names (see :func:`rqcli.sources.resolve_source`), and a notice
+    saying which file of a run directory it took and whether observation normalization is on
+    (None for a plain zip). Commands print the notice once they have succeeded, so that bad
+    input stays one line."""
     from rqcli.sources import resolve_source
 
     if load_final and load_best:
         raise RQError("give --load-final or --load-best, not both")
     pick = "final" if load_final else "best" if load_best else "auto"
     source = resolve_source(path, pick=pick, checkpoint=checkpoint)
+    notice = None
     if Path(path).is_dir() or source.stats is not None:
-        err_console.print(f"model: {escape(source.describe())}", highlight=False)
-    return source.zip
+        notice = f"model: {source.describe()}"
+    return source.zip, notice
+
+
+def print_notice(notice: str | None) -> None:
+    if notice:
+        err_console.print(escape(notice), highlight=False, soft_wrap=True)
 
 
 def _version(value: bool) -> None:

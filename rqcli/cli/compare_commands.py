@@ -197,8 +197,8 @@ def compare_cmd(
     if as_json:
         print_json(compare(task, prior, addon, progress=None, **kw))
         return
-    with make_progress(console=err_console) as bar:
-        res = compare(task, prior, addon, progress=bar, **kw)
+    # the bar starts with the first unit (an input error before it stays one line)
+    res = compare(task, prior, addon, progress=make_progress(console=err_console), **kw)
     console.print((Path(out) / "results.md").read_text())
     console.print(f"wrote {', '.join(str(v) for v in res.get('files', {}).values())}")
 

@@ -16,6 +16,7 @@ from rqcli.cli.app import (
     app,
     console,
     print_json,
+    print_notice,
     resolve_model,
 )
 
@@ -50,7 +51,7 @@ def eval_cmd(
     from rqcli.evaluation import evaluate, summary_table, write_eval_outputs
     from rqcli.inputs import resolve_eval_target
 
-    model = resolve_model(model, load_final, load_best, load_checkpoint)
+    model, notice = resolve_model(model, load_final, load_best, load_checkpoint)
     task_obj, addon_obj = resolve_eval_target(model, task, addon)
     result = evaluate(
         model,
@@ -61,6 +62,7 @@ def eval_cmd(
         n_envs=n_envs,
         deterministic=not stochastic,
     )
+    print_notice(notice)
     if out is not None:
         write_eval_outputs(result, out)
     if as_json:

@@ -74,8 +74,8 @@ def sweep_cmd(
     if as_json:
         print_json(sweep(prior, progress=None, **kw))
         return
-    with make_progress(console=err_console) as bar:
-        front = sweep(prior, progress=bar, **kw)
+    # the bar starts with the first unit (an input error before it stays one line)
+    front = sweep(prior, progress=make_progress(console=err_console), **kw)
     console.print((Path(out) / "front.md").read_text())
     console.print(f"wrote {', '.join(front['files'].values())}")
 

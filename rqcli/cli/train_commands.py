@@ -21,6 +21,7 @@ from rqcli.cli.app import (
     console,
     number_or_word,
     print_json,
+    print_notice,
     resolve_model,
 )
 from rqcli.errors import RQError
@@ -221,7 +222,7 @@ def customize(
     from rqcli import customization as lib
     from rqcli import training
 
-    prior = resolve_model(prior, load_final, load_best, load_checkpoint)
+    prior, notice = resolve_model(prior, load_final, load_best, load_checkpoint)
     if resume is not None:
         result = training.resume(
             resume,
@@ -231,6 +232,7 @@ def customize(
             prior=prior,  # refused if it is not the run's prior (sha256)
             addon=addon,
         )
+        print_notice(notice)
         _report_run(result, as_json)
         return
 
@@ -260,4 +262,5 @@ def customize(
         progress=not as_json,
         on_scale=show_scale,
     )
+    print_notice(notice)
     _report_run(result, as_json)
