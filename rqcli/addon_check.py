@@ -14,6 +14,7 @@ import numpy as np
 
 from rqcli.addons import AddonError, load_addon
 from rqcli.channels import make_env
+from rqcli.checks import check_count, check_seed
 from rqcli.errors import RQError
 from rqcli.tasks import Task, get_task
 
@@ -22,8 +23,8 @@ def check_addon(
     path: str | Path, task: Task | str | None = None, steps: int = 200, seed: int = 0
 ) -> dict:
     """Load an add-on and run it on a short random rollout; per-step min/mean/max of each channel."""
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        raise AddonError(f"--steps must be an integer >= 1, got {steps!r}")
+    steps = check_count(steps, "--steps", maximum=10**7)
+    seed = check_seed(seed)
     addon = load_addon(path, task)
     task_obj = get_task(task) if isinstance(task, str) else task
     if task_obj is None:

@@ -1,6 +1,6 @@
 """Checkpoints of a training run, and the callbacks that stop one: divergence and Ctrl-C.
 
-- :func:`save_checkpoint` writes ``model.zip``, ``replay_buffer.pkl``, ``learning_curve.csv``
+- :func:`save_checkpoint` writes ``model.zip``, ``replay_buffer.npz``, ``learning_curve.csv``
   and ``state.json`` (``num_timesteps`` and where the buffer stands) into a new directory that
   replaces ``checkpoints/`` as a whole (:func:`rqcli.io_utils.atomic_dir`): a kill at any
   moment leaves the previous checkpoint or the new one, never a model from one step with a
@@ -28,6 +28,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from rqcli.errors import RQError
 from rqcli.io_utils import atomic_dir, atomic_write_json, recover_dir
+from rqcli.replay_store import BUFFER_FILE, save_replay_buffer
 from rqcli.run_dirs import CHECKPOINTS
 from rqcli.runs import ChannelLogger, write_curve
 
@@ -204,13 +205,13 @@ def buffer_state(model) -> dict[str, Any] | None:
 
 
 def save_checkpoint(model, ckpt_dir: Path, curve: list[dict]) -> None:
-    """``model.zip``, ``replay_buffer.pkl``, ``learning_curve.csv`` and ``state.json``
+    """``model.zip``, ``replay_buffer.npz``, ``learning_curve.csv`` and ``state.json``
     (``num_timesteps`` and :func:`buffer_state`), written into a new directory that replaces
     ``ckpt_dir`` as a whole, so model and buffer always come from the same step."""
     with atomic_dir(ckpt_dir) as tmp:
         model.save(tmp / "model.zip")
         if getattr(model, "replay_buffer", None) is not None:
-            model.save_replay_buffer(tmp / "replay_buffer.pkl")
+            save_replay_buffer(model.replay_buffer, tmp / BUFFER_FILE)
         write_curve(tmp / "learning_curve.csv", curve)
         state = {
             "num_timesteps": int(model.num_timesteps),
@@ -265,7 +266,7 @@ def verify_checkpoint(model, state: dict[str, Any], ckpt_dir: Path) -> None:
     if (now["pos"], now["full"]) != (saved.get("pos"), saved.get("full")):
         raise RQError(
             f"the checkpoint in {ckpt_dir} is inconsistent: model.zip is at {model.num_timesteps} "
-            f"steps with {_buffer_steps(saved)} recorded, but replay_buffer.pkl holds "
+            f"steps with {_buffer_steps(saved)} recorded, but replay_buffer.npz holds "
             f"{_buffer_steps(now)}; {fix}"
         )
 

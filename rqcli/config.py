@@ -156,8 +156,63 @@ def parse_policy_kwargs(value: Any) -> dict:
     return out
 
 
+# The numeric hyperparameters rq checks before SB3 sees them: key -> (low, high, integer);
+# a bound is inclusive unless the low end is 0 for a quantity that must be positive.
+_RANGES: dict[str, tuple[float, float, bool]] = {
+    "learning_rate": (0.0, 1e3, False),
+    "gamma": (0.0, 1.0, False),
+    "tau": (0.0, 1.0, False),
+    "alpha": (0.0, 1e6, False),
+    "buffer_size": (1, 1e10, True),
+    "batch_size": (1, 1e8, True),
+    "learning_starts": (0, 1e12, True),
+    "target_update_interval": (1, 1e12, True),
+    "n_steps": (1, 1e8, True),
+    "n_epochs": (1, 1e6, True),
+    "n_envs": (1, 4096, True),
+    "n_timesteps": (1, 1e13, False),
+    "exploration_fraction": (0.0, 1.0, False),
+    "exploration_initial_eps": (0.0, 1.0, False),
+    "exploration_final_eps": (0.0, 1.0, False),
+    "max_grad_norm": (0.0, 1e9, False),
+    "clip_range": (0.0, 1e3, False),
+    "gae_lambda": (0.0, 1.0, False),
+    "vf_coef": (0.0, 1e6, False),
+    "noise_std": (0.0, 1e3, False),
+}
+_POSITIVE = {"learning_rate", "gamma", "tau", "alpha", "max_grad_norm", "clip_range", "n_timesteps"}
+
+
+def check_hyperparams(hp: dict[str, Any]) -> None:
+    """RQError naming the first hyperparameter whose value is not a number in its range
+    (``lin_X`` schedules are checked on X)."""
+    for key, (low, high, integer) in _RANGES.items():
+        if key not in hp or hp[key] is None:
+            continue
+        value = hp[key]
+        if key in SCHEDULE_KEYS and isinstance(value, str) and value.startswith("lin_"):
+            value = _coerce(value[4:])
+        kind = "an integer" if integer else "a number"
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        ok = ok and np.isfinite(value) and (float(value).is_integer() or not integer)
+        ok = ok and (value > low if key in _POSITIVE else value >= low) and value <= high
+        if not ok:
+            bounds = f"({low:g}, {high:g}]" if key in _POSITIVE else f"[{low:g}, {high:g}]"
+            raise RQError(f"hyperparameter {key} must be {kind} in {bounds}, got {hp[key]!r}")
+
+
 def algo_kwargs(hp: dict[str, Any], action_dim: int | None = None) -> dict[str, Any]:
-    """Hyperparameters -> keyword arguments for the SB3 class (schedules, noise, policy_kwargs)."""
+    """Hyperparameters -> keyword arguments for the SB3 class (schedules, noise, policy_kwargs),
+    checked (:func:`check_hyperparams`)."""
+    check_hyperparams(hp)
+    if hp.get("normalize"):
+        raise RQError(
+            "hyperparameter normalize: true (VecNormalize) is not supported when rq trains; "
+            "remove it, or train with rl_zoo3 and pass its run directory (rq loads its "
+            "vecnormalize statistics safely)"
+        )
+    if "device" in hp:
+        raise RQError("device is not a hyperparameter here: use --device cpu|cuda|auto")
     kwargs = {k: v for k, v in hp.items() if k not in RUN_KEYS}
     for key, spec in schedule_specs(kwargs).items():
         kwargs[key] = schedule_from_spec(spec)

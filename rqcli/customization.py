@@ -20,16 +20,25 @@ import gymnasium as gym
 
 from rqcli.addons import AddOn, load_addon
 from rqcli.channels import make_vec_env
-from rqcli.config import algo_kwargs, resolve_hyperparams, schedule_specs, yaml_safe
+from rqcli.checks import check_count, check_optional_count, check_seed
+from rqcli.config import (
+    algo_kwargs,
+    check_hyperparams,
+    resolve_hyperparams,
+    schedule_specs,
+    yaml_safe,
+)
 from rqcli.errors import RQError
 from rqcli.eval_curve import CURVE_FILE, EvalCurve
 from rqcli.inputs import infer_task, run_config
 from rqcli.omega import parse_alpha_hat, resolve_omega_prime, warn_scale
 from rqcli.priors import PriorPolicy
+from rqcli.run_dirs import check_out_dir
 from rqcli.runs import claim_run_dir, write_metrics, write_run_files
-from rqcli.runtime import configure_torch
+from rqcli.runtime import configure_torch, resolve_device
 from rqcli.serialization import file_hash, load_prior
 from rqcli.sources import ModelSource, resolve_source
+from rqcli.task_kept import TaskLossWarning, check_task_kept
 from rqcli.tasks import Task
 from rqcli.training import RunResult, _learn, check_timesteps
 
@@ -72,6 +81,8 @@ class CustomizeSettings:
     :param eval_every: also evaluate every N env steps on fixed episodes (deterministic, seeds
         ``EVAL_SEED + i``) into ``eval_curve.csv`` (:mod:`rqcli.eval_curve`); None: no curve
     :param eval_curve_episodes: episodes of each of those evaluations
+    :param device: torch device of the networks: ``cpu`` (default), ``cuda[:N]``, ``mps`` or
+        ``auto`` (:func:`rqcli.runtime.resolve_device`)
     """
 
     method: str = "residual"
@@ -90,6 +101,7 @@ class CustomizeSettings:
     omega: float = 1.0
     eval_every: int | None = None
     eval_curve_episodes: int = 20
+    device: str = "cpu"
 
     @classmethod
     def build(cls, settings: CustomizeSettings | None, overrides: dict[str, Any]):
@@ -99,7 +111,19 @@ class CustomizeSettings:
             raise RQError(
                 f"unknown customize setting(s) {unknown}; known: {', '.join(sorted(known))}"
             )
-        return replace(settings or cls(), **overrides)
+        return replace(settings or cls(), **overrides).checked()
+
+    def checked(self) -> CustomizeSettings:
+        """These settings with their integers checked (one-line errors) and the device resolved."""
+        check_seed(self.seed)
+        check_count(self.eval_episodes, "--eval-episodes", minimum=0)
+        check_count(self.eval_curve_episodes, "--eval-curve-episodes")
+        for flag, value in (
+            ("--eval-every", self.eval_every),
+            ("--warmstart-steps", self.warmstart_steps),
+        ):
+            check_optional_count(value, flag, minimum=0 if flag == "--warmstart-steps" else 1)
+        return replace(self, device=resolve_device(self.device))
 
 
 def customize(
@@ -160,6 +184,11 @@ def customize(
         if getattr(s, key) is not None:
             hp_all[key] = getattr(s, key)
     a_hat = parse_alpha_hat(hp_all.get("alpha_hat", 1.0), discrete)
+    # the checks that need no rollouts come before the prior-scale measurement prints anything
+    check_method_hp(algo, hp_all)
+    check_hyperparams(hp_all)
+    if out is not None:
+        check_out_dir(out)
     scale = resolve_omega_prime(
         hp_all.get("omega_prime", 1.0), prior_obj, task, addon_obj, a_hat, seed=s.seed
     )
@@ -214,6 +243,7 @@ def customize(
             run_dir,
             channel=channel,
             omega=s.omega,
+            device=s.device,
         )
         curve = (
             [EvalCurve(task, addon_obj, run_dir / CURVE_FILE, s.eval_every, s.eval_curve_episodes)]
@@ -255,65 +285,16 @@ def customize(
     return result
 
 
-class TaskLossWarning(UserWarning):
-    """The customized policy lost part of the basic task the prior solved."""
-
-
-SUCCESS_DROP = 0.05  # warn when success falls by more than 5 points ...
-BASIC_DROP = 0.05  # ... or the basic return by more than 5 % of the prior's
-
-
-def check_task_kept(
-    prior: PriorPolicy,
-    model_path,
-    task: Task,
-    addon,
-    episodes: int,
-    customized_deterministic: dict | None = None,
-) -> dict:
-    """Did the customization keep the task? Success and basic return of the prior and of the
-    customized policy on the same episodes (``EVAL_SEED + i``), deterministic and sampled;
-    ``warnings`` lists each drop beyond SUCCESS_DROP / BASIC_DROP, ``line`` one summary line.
-    ``customized_deterministic``: that evaluation's summary when it was already run."""
-    from rqcli.evaluation import evaluate
-
-    out: dict[str, Any] = {"episodes": episodes, "warnings": []}
-    parts = []
-    for mode, deterministic in (("deterministic", True), ("stochastic", False)):
-        rows = {}
-        for who, model in (("prior", prior), ("customized", model_path)):
-            known = customized_deterministic if who == "customized" and deterministic else None
-            summary = (
-                known
-                or evaluate(
-                    model, task, addon=addon, episodes=episodes, deterministic=deterministic
-                )["summary"]
-            )
-            rows[who] = {
-                "success": summary.get("success_rate"),
-                "basic_return": summary["basic_return"]["mean"],
-            }
-        out[mode] = rows
-        p, c = rows["prior"], rows["customized"]
-        text = f"{mode}: basic {c['basic_return']:.4g} vs the prior's {p['basic_return']:.4g}"
-        if p["success"] is not None:
-            text = (
-                f"{mode}: success {100 * c['success']:.0f}% vs the prior's {100 * p['success']:.0f}%, "
-                f"basic {c['basic_return']:.4g} vs {p['basic_return']:.4g}"
-            )
-            if c["success"] < p["success"] - SUCCESS_DROP:
-                out["warnings"].append(
-                    f"the customized policy lost the task ({mode}): success "
-                    f"{100 * c['success']:.0f}% vs the prior's {100 * p['success']:.0f}%"
-                )
-        if c["basic_return"] < p["basic_return"] - BASIC_DROP * abs(p["basic_return"]):
-            out["warnings"].append(
-                f"the customized policy lost basic return ({mode}): {c['basic_return']:.4g} vs "
-                f"the prior's {p['basic_return']:.4g}"
-            )
-        parts.append(text)
-    out["line"] = f"kept the task? {episodes} episodes; " + "; ".join(parts)
-    return out
+def check_method_hp(algo: str, hp: dict) -> None:
+    """RQError for hyperparameters a customization method cannot honour."""
+    n_steps = hp.get("n_steps") or 1
+    if algo not in ("soft-dqn", "sac") and (not isinstance(n_steps, int) or n_steps > 1):
+        # SB3's n-step target sums r_R over the n steps and drops the omega' log pi and
+        # alpha_hat log pi_hat terms of the intermediate steps: not the residual backup.
+        raise RQError(
+            f"n_steps={n_steps!r} is not supported for {algo}: SB3's n-step return would drop "
+            "the prior terms of the intermediate steps; use n_steps=1 (--hp n_steps=1)"
+        )
 
 
 def build_model(
@@ -326,16 +307,11 @@ def build_model(
     run_dir: Path | None,
     channel: str = "addon",
     omega: float = 1.0,
+    device: str = "cpu",
 ):
     """The SB3 model of a customization method: residual, a baseline, or ``full`` (no prior)."""
 
-    if algo not in ("soft-dqn", "sac") and int(hp.get("n_steps", 1) or 1) > 1:
-        # SB3's n-step target sums r_R over the n steps and drops the omega' log pi and
-        # alpha_hat log pi_hat terms of the intermediate steps: not the residual backup.
-        raise RQError(
-            f"n_steps={hp['n_steps']} is not supported for {algo}: SB3's n-step return would drop "
-            "the prior terms of the intermediate steps; use n_steps=1 (--hp n_steps=1)"
-        )
+    check_method_hp(algo, hp)
     n_envs = int(hp.get("n_envs", 1))
     env = make_vec_env(
         task,
@@ -349,10 +325,16 @@ def build_model(
     action_dim = env.action_space.shape[0] if isinstance(env.action_space, gym.spaces.Box) else None
     special = {"omega_prime", "alpha_hat", "warmstart_steps", "warmstart_scale", "init_actor"}
     kwargs = algo_kwargs({k: v for k, v in hp.items() if k not in special}, action_dim)
-    kwargs.update(seed=seed, device="cpu", tensorboard_log=str(run_dir / "tb") if run_dir else None)
+    kwargs.update(
+        seed=seed, device=device, tensorboard_log=str(run_dir / "tb") if run_dir else None
+    )
     policy = hp.get("policy", "MlpPolicy")
     w, a_hat = hp["omega_prime"], hp.get("alpha_hat", 1.0)
-    model = _construct(algo, policy, env, prior, w, a_hat, hp, kwargs)
+    try:
+        model = _construct(algo, policy, env, prior, w, a_hat, hp, kwargs)
+    except (TypeError, ValueError, AssertionError) as exc:
+        # SB3's own checks of its arguments (an unknown keyword, a value it rejects)
+        raise RQError(f"bad hyperparameter for {algo}: {exc}; check --hp / --config") from None
     model.rq_schedules = schedule_specs(hp)  # rebuilt from text on load (zips are never unpickled)
     if hp.get("init_actor") == "prior":
         _init_actor_from_prior(model, prior, algo)

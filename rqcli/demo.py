@@ -18,8 +18,10 @@ from typing import Any
 
 import gymnasium as gym
 
+from rqcli.checks import check_count, check_optional_count, check_seed
 from rqcli.errors import RQError
 from rqcli.io_utils import atomic_write_text
+from rqcli.run_dirs import check_place
 from rqcli.tasks import get_task
 
 # (prior steps, steps of each customization) per task, sized so that the CartPole demo finishes
@@ -60,12 +62,13 @@ def run_demo(
         raise RQError(
             f"task '{task_obj.name}' has no default add-on; the demo runs on the paper's tasks (rq envs)"
         )
-    if episodes < 1:
-        raise RQError("--episodes must be at least 1")
-    out = Path(out)
+    episodes = check_count(episodes, "--episodes")
+    seed = check_seed(seed)
+    timesteps = check_optional_count(timesteps, "--timesteps")
+    out = check_place(out)  # a file, a path under a file, an unwritable place: refused
     out.mkdir(parents=True, exist_ok=True)
     prior_budget, budget = DEMO_BUDGETS.get(task_obj.name, (100_000, 50_000))
-    if timesteps:
+    if timesteps is not None:
         prior_budget = budget = int(timesteps)
     discrete = isinstance(task_obj.spaces()[1], gym.spaces.Discrete)
     algo = "soft-dqn" if discrete else "sac"

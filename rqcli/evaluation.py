@@ -38,6 +38,7 @@ import gymnasium as gym
 import numpy as np
 
 from rqcli.addons import AddOn, load_addon
+from rqcli.checks import check_count, check_optional_count, check_seed
 from rqcli.errors import RQError
 from rqcli.eval_slots import EnvFactory, LocalSlot, RemoteSlot, mp_context, reset_seeded
 from rqcli.io_utils import atomic_write_json, atomic_write_text
@@ -186,15 +187,9 @@ def evaluate(
     """
     configure_torch()
     task_obj, addon_obj = _resolve(task, addon)
-    if isinstance(episodes, bool) or not isinstance(episodes, int | np.integer) or episodes < 1:
-        raise RQError(f"--episodes must be a positive integer, got {episodes!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise RQError(f"--seed must be a non-negative integer, got {seed!r}")
-    if n_envs is not None and (
-        isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1
-    ):
-        raise RQError(f"--n-envs must be a positive integer, got {n_envs!r}")
-    episodes, seed = int(episodes), int(seed)
+    episodes = check_count(episodes, "--episodes")
+    seed = check_seed(seed)
+    n_envs = check_optional_count(n_envs, "--n-envs")
     policy = as_policy(model, task_obj)
 
     use_workers = (task_obj.family == "highway") if subprocess is None else bool(subprocess)

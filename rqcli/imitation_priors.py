@@ -26,7 +26,9 @@ picks one (``gail_reward: positive|negative`` in the GAIL hyperparameters overri
 
 from __future__ import annotations
 
+import contextlib
 import time
+import types
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +36,7 @@ import gymnasium as gym
 import numpy as np
 
 from rqcli.channels import make_vec_env
+from rqcli.checks import check_count, check_seed
 from rqcli.config import algo_kwargs, resolve_hyperparams, schedule_specs, yaml_safe
 from rqcli.errors import RQError
 from rqcli.runs import new_run_dir, save_model_atomic, write_metrics, write_run_files
@@ -65,8 +68,8 @@ def collect_demos(
     from imitation.data import rollout
 
     task = get_task(task) if isinstance(task, str) else task
-    if episodes < 1:
-        raise RQError("--episodes (demonstration episodes) must be at least 1")
+    episodes = check_count(episodes, "--episodes (demonstration episodes)")
+    seed = check_seed(seed)
     model = load_model(expert, task)
     venv = make_vec_env(task, channel="basic", n_envs=1, seed=seed)
     trajs = rollout.rollout(
@@ -176,6 +179,7 @@ def train_gail(
 
     task = get_task(task) if isinstance(task, str) else task
     check_timesteps(timesteps)
+    seed = check_seed(seed)
     ghp = resolve_hyperparams("gail", task.name, config_file, hp)
     total = int(timesteps if timesteps is not None else ghp.get("n_timesteps", 1e5))
     if gen_algo is None:
@@ -189,24 +193,6 @@ def train_gail(
         # (it evaluates generator log-probs every discriminator batch), so no gSDE here.
         gen_hp["use_sde"] = False
     trajs = _demos(task, expert, demos, int(ghp.get("demo_episodes", 100)), seed)
-    config = {
-        "kind": "prior",
-        "method": "gail",
-        "task": task.name,
-        "env_id": task.env_id,
-        "algo": gen_algo,
-        "seed": seed,
-        "timesteps": total,
-        "expert": str(expert) if expert else None,
-        "demos": str(demos) if demos else None,
-        "demo_stats": demo_stats(trajs),
-        "gail": yaml_safe(ghp),
-        "generator_hyperparams": yaml_safe(gen_hp),
-        "variable_horizon": "imitation allow_variable_horizon=True (see rqcli/imitation_priors.py)",
-    }
-    reward_sign = gail_reward_sign(task, ghp)
-    config["gail_reward"] = reward_sign
-    run_dir = _start_run(task, "gail", seed, out, runs_root, config, command)
     venv = make_vec_env(task, channel="basic", n_envs=int(gen_hp.get("n_envs", 1)), seed=seed)
     action_dim = (
         venv.action_space.shape[0] if isinstance(venv.action_space, gym.spaces.Box) else None
@@ -219,11 +205,37 @@ def train_gail(
         device="cpu",
         **algo_kwargs(gen_hp, action_dim),
     )
+    on_policy = gen_algo in ("ppo", "a2c")
+    # imitation trains whole rounds (one generator rollout each, n_steps x n_envs for PPO/A2C):
+    # the budget is rounded up to whole rounds, and the steps trained are the ones recorded.
+    round_steps = (
+        gen.n_steps * venv.num_envs if on_policy else int(ghp.get("gen_train_timesteps", 2048))
+    )
+    trained = -(-total // round_steps) * round_steps
+    config = {
+        "kind": "prior",
+        "method": "gail",
+        "task": task.name,
+        "env_id": task.env_id,
+        "algo": gen_algo,
+        "seed": seed,
+        "timesteps": trained,
+        "timesteps_requested": total,
+        "gail_round_steps": round_steps,
+        "expert": str(expert) if expert else None,
+        "demos": str(demos) if demos else None,
+        "demo_stats": demo_stats(trajs),
+        "gail": yaml_safe(ghp),
+        "generator_hyperparams": yaml_safe(gen_hp),
+        "variable_horizon": "imitation allow_variable_horizon=True (see rqcli/imitation_priors.py)",
+    }
+    reward_sign = gail_reward_sign(task, ghp)
+    config["gail_reward"] = reward_sign
+    run_dir = _start_run(task, "gail", seed, out, runs_root, config, command)
     gen.rq_schedules = schedule_specs(gen_hp)  # rebuilt from text on load
     reward_net = BasicRewardNet(
         venv.observation_space, venv.action_space, normalize_input_layer=RunningNorm
     )
-    on_policy = gen_algo in ("ppo", "a2c")
     # a batch can't exceed the demonstrations (tiny test runs); recorded in metrics.json
     demo_batch_size = min(int(ghp.get("demo_batch_size", 1024)), demo_stats(trajs)["transitions"])
     import logging
@@ -238,14 +250,15 @@ def train_gail(
         gen_algo=gen,
         reward_net=reward_net,
         allow_variable_horizon=True,
-        gen_train_timesteps=None if on_policy else int(ghp.get("gen_train_timesteps", 2048)),
+        gen_train_timesteps=None if on_policy else round_steps,
         log_dir=str(run_dir / "gail_logs"),
         init_tensorboard=False,
         custom_logger=_quiet_logger(run_dir / "gail_logs"),
     )
-    bar = _RoundProgress(total, f"{task.name} gail/{gen_algo}") if progress else None
+    bar = _RoundProgress(trained, f"{task.name} gail/{gen_algo}") if progress else None
     start = time.time()
-    gail.train(total, callback=(lambda rnd: bar.update(gen.num_timesteps)) if bar else None)
+    with _without_imitation_tqdm():  # rq's bar replaces imitation's per-round tqdm bar
+        gail.train(trained, callback=(lambda rnd: bar.update(gen.num_timesteps)) if bar else None)
     if bar:
         bar.close()
     wall = time.time() - start
@@ -307,6 +320,19 @@ def _gail_class(sign: str):
     return GoalGAIL
 
 
+@contextlib.contextmanager
+def _without_imitation_tqdm():
+    """imitation's adversarial trainer draws its own tqdm bar per round; silence it there only."""
+    from imitation.algorithms.adversarial import common
+
+    real = common.tqdm
+    common.tqdm = types.SimpleNamespace(tqdm=lambda iterable, **_: iterable)
+    try:
+        yield
+    finally:
+        common.tqdm = real
+
+
 def train_bc(
     task: str | Task,
     expert=None,
@@ -324,6 +350,7 @@ def train_bc(
     from stable_baselines3 import PPO
 
     task = get_task(task) if isinstance(task, str) else task
+    seed = check_seed(seed)
     bhp = resolve_hyperparams("bc", task.name, config_file, hp)
     trajs = _demos(task, expert, demos, int(bhp.get("demo_episodes", 100)), seed)
     config = {

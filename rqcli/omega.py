@@ -171,6 +171,10 @@ def _prior_gap(prior: PriorPolicy, batch: np.ndarray, rng: np.random.Generator) 
         return float(np.median(lp_mode - lp_uni.mean(axis=0)))
 
 
+# Weights and temperatures above this overflow float32 targets (log pi is ~1e1..1e2 nats).
+MAX_WEIGHT = 1e6
+
+
 def parse_alpha_hat(value: Any, discrete: bool) -> float | str:
     """alpha_hat as given (a number > 0, or ``auto`` for residual SAC) -> float | "auto"."""
     if value == "auto":
@@ -183,9 +187,29 @@ def parse_alpha_hat(value: Any, discrete: bool) -> float | str:
         a = float(value)
     except (TypeError, ValueError):
         raise RQError(f"--alpha-hat must be a positive number or 'auto', got {value!r}") from None
-    if not math.isfinite(a) or a <= 0:
-        raise RQError(f"--alpha-hat must be a finite number > 0 or 'auto', got {value!r}")
+    if not math.isfinite(a) or not 0 < a <= MAX_WEIGHT:
+        raise RQError(
+            f"--alpha-hat must be a number in (0, {MAX_WEIGHT:g}] or 'auto', got {value!r}"
+        )
     return a
+
+
+def parse_omega_prime(value: Any) -> float | str:
+    """``auto``, ``prior``, or a number in (0, MAX_WEIGHT]; anything else is an RQError."""
+    if value in ("auto", "prior"):
+        return value
+    try:
+        w = float(value)
+    except (TypeError, ValueError):
+        raise RQError(
+            f"--omega-prime must be a positive number, 'auto' or 'prior', got {value!r}"
+        ) from None
+    if not math.isfinite(w) or not 0 < w <= MAX_WEIGHT:
+        raise RQError(
+            f"--omega-prime must be a number in (0, {MAX_WEIGHT:g}] (it weighs the prior's "
+            f"log pi), got {value!r}"
+        )
+    return w
 
 
 def resolve_omega_prime(
@@ -211,16 +235,7 @@ def resolve_omega_prime(
                 f"(soft-DQN or SAC); this {prior.algo} prior has none: give a number or 'auto'"
             )
     if w != "auto":
-        try:
-            w = float(w)
-        except (TypeError, ValueError):
-            raise RQError(
-                f"--omega-prime must be a positive number, 'auto' or 'prior', got {value!r}"
-            ) from None
-        if not math.isfinite(w) or w <= 0:
-            raise RQError(
-                f"--omega-prime must be a finite number > 0 (it weighs the prior's log pi), got {value!r}"
-            )
+        w = parse_omega_prime(w)
     return measure_prior_scale(prior, task, addon, w, alpha_hat, seed=seed)
 
 

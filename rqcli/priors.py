@@ -85,11 +85,20 @@ class PriorPolicy:
         model.policy.set_training_mode(False)
         for p in model.policy.parameters():
             p.requires_grad_(False)
-        if algo in BOLTZMANN:
-            if temperature is not None and not _positive_finite(temperature):
+        for flag, value, applies in (
+            ("--prior-temperature", temperature, BOLTZMANN),
+            ("--prior-std", std, ("td3", "ddpg")),
+        ):
+            if value is None:
+                continue
+            if not _positive_finite(value):
+                raise RQError(f"{flag} must be a finite number > 0, got {value!r}")
+            if algo not in applies:
                 raise RQError(
-                    f"--prior-temperature must be a finite number > 0, got {temperature!r}"
+                    f"{flag} applies to {'/'.join(a.upper() for a in applies)} priors; this prior "
+                    f"is {algo.upper()}, which has its own log pi: drop {flag}"
                 )
+        if algo in BOLTZMANN:
             alpha = getattr(model, "alpha", None) if algo == "soft-dqn" else None
             if temperature is None and alpha is None:
                 raise RQError(
@@ -104,8 +113,6 @@ class PriorPolicy:
                     f"a {algo.upper()} prior is deterministic and has no log pi; give --prior-std S to use "
                     "a Gaussian N(mu(s), S^2) around its action (in [-1, 1] action units)"
                 )
-            if not _positive_finite(std):
-                raise RQError(f"--prior-std must be a finite number > 0, got {std!r}")
         elif algo not in ("ppo", "a2c", *SQUASHED):
             raise RQError(f"cannot get log-probabilities from a '{algo}' model")
         self.std = std

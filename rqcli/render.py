@@ -22,7 +22,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from rqcli.checks import check_count, check_optional_count, check_seed
 from rqcli.errors import RQError
+from rqcli.run_dirs import check_place
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -134,16 +136,15 @@ def render_episodes(
     fmt = out.suffix.lower()
     if fmt not in FORMATS:
         raise RQError(f"--out must end with .gif or .mp4, got '{out.name}'")
-    if not isinstance(episodes, int) or episodes < 1:
-        raise RQError(f"--episodes must be a positive integer, got {episodes!r}")
-    if max_steps is not None and (not isinstance(max_steps, int) or max_steps < 1):
-        raise RQError(f"--max-steps must be a positive integer, got {max_steps!r}")
-    if not isinstance(every, int) or every < 1:
-        raise RQError(f"--every must be a positive integer, got {every!r}")
-    if fps is not None and not fps > 0:
-        raise RQError(f"--fps must be positive, got {fps!r}")
-    if not isinstance(seed, int) or seed < 0:
-        raise RQError(f"--seed must be a non-negative integer, got {seed!r}")
+    if out.is_dir():
+        raise RQError(f"--out {out} is a directory; give a file name ending in .gif or .mp4")
+    check_place(out.parent)  # not under a file, writable
+    episodes = check_count(episodes, "--episodes")
+    max_steps = check_optional_count(max_steps, "--max-steps")
+    every = check_count(every, "--every")
+    if fps is not None and not 0 < fps < 1000:
+        raise RQError(f"--fps must be in (0, 1000), got {fps!r}")
+    seed = check_seed(seed)
     task_obj = get_task(task) if isinstance(task, str) else task
     _headless_env_vars()
     policy = as_policy(model, task_obj)

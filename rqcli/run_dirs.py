@@ -207,7 +207,7 @@ def _already_a_run(path: Path) -> RQError:
     return RQError(f"{path} already holds a run; use --resume {path} or another --out")
 
 
-def _check_place(out: str | Path) -> Path:
+def check_place(out: str | Path) -> Path:
     """``out`` may be created as a directory: not a file, not under a file, writable."""
     path = Path(out)
     if path.exists() and not path.is_dir():
@@ -223,7 +223,7 @@ def _check_place(out: str | Path) -> Path:
 def check_out_dir(out: str | Path) -> Path:
     """``--out`` as a place for a new run directory, or RQError: a file, a path under a file,
     an unwritable place, or a directory that already holds a run (of another claim)."""
-    path = _check_place(out)
+    path = check_place(out)
     if path.is_dir() and holds_run(path) and _key(path) not in _HELD:
         raise _already_a_run(path)
     return path
@@ -248,7 +248,7 @@ def new_run_dir(root: str | Path, task: str, algo: str, seed: int) -> Path:
 
 def _new_run_dir(root: str | Path, task: str, algo: str, seed: int) -> tuple[Path, list[Path]]:
     base = Path(root) / task
-    _check_place(base)
+    check_place(base)
     name = f"{algo}_{seed}"
     path, n = base / name, 1
     while True:
@@ -274,7 +274,7 @@ def claim_run_dir(
     (:func:`mark_started`, which ``training._learn`` calls), what it created is removed: the
     whole directory when it was new, else only the entries that were not there before."""
     if out is not None:
-        path = _check_place(out)
+        path = check_place(out)
         created, parents = _make_dir(path)
     else:
         (path, parents), created = _new_run_dir(runs_root, task, algo, seed), True
@@ -330,7 +330,7 @@ def claim_implicitly(run_dir: Path, command: list[str] | None = None) -> None:
     this process holds it already); released by :func:`release_run_lock` or at exit."""
     if _key(run_dir) in _HELD:
         return
-    _check_place(run_dir)
+    check_place(run_dir)
     _make_dir(run_dir)
     _acquire(run_dir, command, implicit=True)
     if holds_run(run_dir):

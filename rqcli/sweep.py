@@ -124,8 +124,8 @@ def sweep(
         else parse_alpha_hat(default_a if alpha_hat is None else alpha_hat, discrete)
     )
     points, auto = resolve_grid(parse_grid(omega_primes), inp.prior, inp.task, inp.addon, a)
-    out = out_dir(out)
     runner = get_backend(backend, workers, address)
+    out = out_dir(out)
     jobs, done, units = _plan(
         inp, points, seeds, timesteps, episodes, hp, prior_temperature, full, out
     )

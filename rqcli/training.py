@@ -25,8 +25,10 @@ from rqcli.checkpoints import (
     read_checkpoint,
     verify_checkpoint,
 )
+from rqcli.checks import check_count, check_seed
 from rqcli.config import algo_kwargs, resolve_hyperparams, schedule_specs, yaml_safe
 from rqcli.errors import RQError
+from rqcli.replay_store import BUFFER_FILE, load_replay_buffer
 from rqcli.runs import (
     CHECKPOINTS,
     ChannelLogger,
@@ -42,7 +44,7 @@ from rqcli.runs import (
     write_metrics,
     write_run_files,
 )
-from rqcli.runtime import configure_torch
+from rqcli.runtime import configure_torch, resolve_device
 from rqcli.tasks import Task, get_task
 
 RL_ALGOS = ("soft-dqn", "dqn", "ppo", "a2c", "sac", "td3")
@@ -152,9 +154,15 @@ def train_prior(
     eval_episodes: int = 20,
     progress: bool = True,
     command: list[str] | None = None,
+    device: str = "cpu",
 ) -> RunResult:
-    """Train an RL prior on the basic reward; returns the run directory and final metrics."""
+    """Train an RL prior on the basic reward; returns the run directory and final metrics.
+
+    ``device``: torch device of the networks (``cpu``, ``cuda[:N]``, ``mps``, ``auto``)."""
     configure_torch()
+    seed = check_seed(seed)
+    eval_episodes = check_count(eval_episodes, "--eval-episodes", minimum=0)
+    device = resolve_device(device)
     task = get_task(task) if isinstance(task, str) else task
     cls = algo_class(algo)
     if algo not in RL_ALGOS:
@@ -177,6 +185,7 @@ def train_prior(
         "hyperparams": yaml_safe(hp_resolved),
         "env_config": yaml_safe(task.config) if task.config else None,
         "checkpoint_every": checkpoint_every,
+        "device": device,
     }
     with claim_run_dir(out, runs_root, task.name, algo, seed, command) as run_dir:
         # a set-up failure (bad --hp) removes what the claim made
@@ -196,11 +205,12 @@ def train_prior(
                 seed=seed,
                 verbose=0,
                 tensorboard_log=str(run_dir / "tb"),
-                device="cpu",
+                device=device,
                 **kwargs,
             )
-        except TypeError as exc:
-            raise RQError(f"bad hyperparameter for {algo}: {exc}") from None
+        except (TypeError, ValueError, AssertionError) as exc:
+            # SB3's own checks of its arguments (an unknown keyword, a value it rejects)
+            raise RQError(f"bad hyperparameter for {algo}: {exc}; check --hp / --config") from None
         model.rq_hyperparams = (
             {"eval_freq": hp_resolved["eval_freq"]} if "eval_freq" in hp_resolved else {}
         )
@@ -373,8 +383,13 @@ def resume(
             env=env,
             tensorboard_log=str(run_dir / "tb"),
         )
-        if (ckpt / "replay_buffer.pkl").exists() and hasattr(model, "load_replay_buffer"):
-            model.load_replay_buffer(ckpt / "replay_buffer.pkl")
+        if getattr(model, "replay_buffer", None) is not None:
+            if not (ckpt / BUFFER_FILE).exists():
+                raise RQError(
+                    f"{ckpt} has no {BUFFER_FILE} (an older rq pickled it, which rq no longer "
+                    "reads); start the run again with another --out"
+                )
+            load_replay_buffer(model.replay_buffer, ckpt / BUFFER_FILE)
         verify_checkpoint(model, state, ckpt)
         result = _learn(
             model,

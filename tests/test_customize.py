@@ -135,16 +135,16 @@ def test_customize_soft_dqn_cartpole_prior(tmp_path, priors):
     assert len(curve) > 1 and "addon_return" in curve[0]
     # the residual learned from the add-on channel: every stored reward is r_R = -|x'|/2.4 of
     # the transition's next state (not the basic reward, which is positive near x = 0)
-    _assert_buffer_holds_addon(result.run_dir / "checkpoints" / "replay_buffer.pkl", 200)
+    _assert_buffer_holds_addon(result.run_dir / "checkpoints" / "replay_buffer.npz", 200)
 
 
 def _assert_buffer_holds_addon(path, n):
-    from stable_baselines3.common.save_util import load_from_pkl
-
-    buffer = load_from_pkl(path)  # rq's own checkpoint of this test run
-    rewards = buffer.rewards[:n, 0]
-    addon = -np.abs(buffer.next_observations[:n, 0, 0].astype(np.float64)) / 2.4
-    assert buffer.pos == n and np.ptp(rewards) > 0
+    with np.load(path, allow_pickle=False) as buffer:  # rq's own checkpoint of this test run
+        rewards = buffer["rewards"][:n, 0]
+        next_x = buffer["next_observations"][:n, 0, 0].astype(np.float64)
+        pos = int(buffer["_meta"][0])
+    addon = -np.abs(next_x) / 2.4
+    assert pos == n and np.ptp(rewards) > 0
     np.testing.assert_allclose(rewards, addon, rtol=1e-6, atol=1e-7)
 
 
@@ -245,7 +245,7 @@ def test_customized_run_resumes_with_its_prior(tmp_path, priors):
     assert model.num_timesteps == 300 and type(model).__name__ == "ResidualSoftDQN"
     assert model.prior_hash == file_hash(priors["soft"]) and model.omega_prime == 1.0
     # it kept training on the add-on channel (the checkpoint after the resumed 100 steps)
-    _assert_buffer_holds_addon(out / "checkpoints" / "replay_buffer.pkl", 300)
+    _assert_buffer_holds_addon(out / "checkpoints" / "replay_buffer.npz", 300)
 
 
 # ---- prior-scale measurement ------------------------------------------------------------------------
@@ -513,7 +513,7 @@ def test_cli_customize_bad_input_is_one_line(tmp_path, priors):
 
 def test_check_task_kept_compares_prior_and_customized_on_the_same_episodes(monkeypatch, priors):
     from rqcli import evaluation
-    from rqcli.customization import check_task_kept
+    from rqcli.task_kept import check_task_kept
 
     calls = []
 

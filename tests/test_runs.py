@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 import yaml
 from fixtures import save, soft_dqn_model
-from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 
 import rqcli.run_dirs as run_dirs
 from rqcli.checkpoints import SafeInterrupt, TrainingInterrupted
@@ -310,13 +309,15 @@ def test_resume_refuses_a_checkpoint_whose_parts_disagree(interrupted_run):
     )
     # written by the old, non-atomic checkpointer: a 300-step model with a 200-step buffer
     (ckpt / "state.json").write_text(json.dumps({"num_timesteps": 300}))
-    buffer = load_from_pkl(ckpt / "replay_buffer.pkl")
-    buffer.pos = 200
-    save_to_pkl(ckpt / "replay_buffer.pkl", buffer)
+    with np.load(ckpt / "replay_buffer.npz", allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["_meta"][0] = 200
+    arrays = {k: (v if k == "_meta" else v[:200]) for k, v in arrays.items()}
+    np.savez(ckpt / "replay_buffer.npz", **arrays)
     with pytest.raises(RQError) as err:
         resume(interrupted_run, progress=False)
     assert (
-        "model.zip is at 300 steps with 300 steps recorded, but replay_buffer.pkl holds 200 steps"
+        "model.zip is at 300 steps with 300 steps recorded, but replay_buffer.npz holds 200 steps"
         in str(err.value)
     )
 

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import json
-import pickle
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -286,8 +286,11 @@ def _rows(text):
 
 
 def _buffer(path):
-    with open(path, "rb") as f:
-        return pickle.load(f)
+    """The saved replay buffer (plain arrays: rq never pickles it)."""
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    pos, full, size, _ = (int(x) for x in arrays.pop("_meta"))
+    return types.SimpleNamespace(**arrays, pos=pos, size=lambda: size if full else pos)
 
 
 @pytest.fixture(scope="module")
@@ -309,14 +312,14 @@ def resumed_run(tmp_path_factory):
     before = {
         "metrics": first.metrics,
         "state": json.loads((ckpt / "state.json").read_text()),
-        "buffer": _buffer(ckpt / "replay_buffer.pkl"),
+        "buffer": _buffer(ckpt / "replay_buffer.npz"),
         "curve": (out / "learning_curve.csv").read_text(),
     }
     second = resume(out, progress=False, extra_timesteps=200)
     after = {
         "metrics": second.metrics,
         "state": json.loads((ckpt / "state.json").read_text()),
-        "buffer": _buffer(ckpt / "replay_buffer.pkl"),
+        "buffer": _buffer(ckpt / "replay_buffer.npz"),
         "curve": (out / "learning_curve.csv").read_text(),
         "model": load_model(second.model_path),
     }

@@ -16,7 +16,7 @@ from rich.markup import escape
 from rqcli.errors import RQError
 
 app = typer.Typer(
-    add_completion=False,
+    add_completion=True,
     no_args_is_help=True,
     help="rq: customize a trained policy to an add-on reward with residual Q-learning.",
     pretty_exceptions_enable=False,
@@ -40,6 +40,9 @@ CheckpointOption = Annotated[
 ]
 EvalEpisodesOption = Annotated[
     int, typer.Option(help="Episodes of the final evaluation in metrics.json.")
+]
+DeviceOption = Annotated[
+    str, typer.Option(help="Torch device of the networks: cpu, cuda, cuda:N, mps or auto.")
 ]
 MetricsJsonOption = Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")]
 # Options shared by the commands that evaluate (eval, plan).
@@ -162,7 +165,8 @@ def main() -> None:
     except RQError as exc:
         if debug:
             raise
-        err_console.print(f"[red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+        message = " ".join(str(exc).split())  # one line, whatever the message embeds (YAML's)
+        err_console.print(f"[red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
     except (typer.Exit, SystemExit) as exc:
         if isinstance(exc.__cause__, KeyboardInterrupt) and str(exc.__cause__):
@@ -171,12 +175,27 @@ def main() -> None:
     except KeyboardInterrupt as exc:
         err_console.print(f"interrupted: {escape(str(exc))}" if str(exc) else "interrupted")
         sys.exit(130)
-    except usage_errors as exc:  # usage errors: click's own one-line message, exit 2
+    except usage_errors as exc:  # usage errors: click's message on one line, exit 2
         if debug:
             raise
-        exc.show()
-        sys.exit(2)
+        ctx = getattr(exc, "ctx", None)
+        where = f"; see {ctx.command_path} --help" if ctx is not None else "; see rq --help"
+        message = " ".join(exc.format_message().split()).rstrip(".")
+        err_console.print(
+            f"[red]error:[/] {escape(message)}{escape(where)}", highlight=False, soft_wrap=True
+        )
+        sys.exit(getattr(exc, "exit_code", 2) or 2)
     except aborts:
+        sys.exit(1)
+    except Exception as exc:  # a bug, not bad input: one line, the traceback behind --debug
+        if debug:
+            raise
+        err_console.print(
+            f"[red]internal error:[/] {type(exc).__name__}: {escape(str(exc))} "
+            "(a bug in rq: rerun with --debug for the traceback and report it)",
+            highlight=False,
+            soft_wrap=True,
+        )
         sys.exit(1)
     if isinstance(code, int) and code:
         sys.exit(code)

@@ -22,18 +22,38 @@ from rqcli.errors import RQError
 
 @app.command()
 def plan(
-    task: Annotated[str, typer.Option("--task", "--env", help="Task (discrete actions).")],
+    task: Annotated[str, typer.Option("--task", "--env", help="Task name or gymnasium id.")],
     prior: Annotated[Path, typer.Option(help="Prior zip giving log pi.")],
     addon: Annotated[Path | None, typer.Option(help="Add-on reward (default: the task's).")] = None,
+    planner: Annotated[
+        str,
+        typer.Option(help="mcts (discrete actions), mppi (continuous) or auto (by the task)."),
+    ] = "auto",
     iterations: Annotated[
-        int, typer.Option(help="Search iterations per decision (paper: 150).")
-    ] = 150,
-    horizon: Annotated[int, typer.Option(help="Planning depth H (paper: 6).")] = 6,
-    omega_prime: Annotated[float, typer.Option(help="Weight of log pi (paper: 1).")] = 1.0,
-    alpha_hat: Annotated[float, typer.Option(help="Temperature of the customized policy.")] = 1.0,
+        int | None,
+        typer.Option(help="MCTS: iterations per decision (paper: 150); MPPI: passes (1)."),
+    ] = None,
+    horizon: Annotated[
+        int | None, typer.Option(help="Planning depth H (MCTS: 6, the paper's; MPPI: 16).")
+    ] = None,
+    omega_prime: Annotated[
+        str | None,
+        typer.Option(
+            help="Weight of log pi: a number, or for MPPI 'auto'/'prior' (MCTS: 1; MPPI: auto)."
+        ),
+    ] = None,
+    alpha_hat: Annotated[float, typer.Option(help="MCTS: temperature of the policy.")] = 1.0,
     epsilon: Annotated[
-        float, typer.Option(help="Exploration coefficient (paper: 0.1 RL prior, 1 IL prior).")
+        float, typer.Option(help="MCTS: exploration (paper: 0.1 RL prior, 1 IL prior).")
     ] = 1.0,
+    samples: Annotated[int, typer.Option(help="MPPI: sampled sequences K.")] = 64,
+    lam: Annotated[
+        float, typer.Option("--lambda", help="MPPI: temperature of the sample weights.")
+    ] = 1.0,
+    noise_std: Annotated[
+        float, typer.Option(help="MPPI: perturbation std in [-1, 1] action units.")
+    ] = 0.3,
+    threads: Annotated[int, typer.Option(help="MPPI: threads of mujoco.rollout.")] = 2,
     gamma: Annotated[float | None, typer.Option(help="Discount (default: the prior's).")] = None,
     episodes: Annotated[
         int, typer.Option(help="Episodes to run with the planner in the loop.")
@@ -44,38 +64,60 @@ def plan(
         float | None, typer.Option(help="Boltzmann temperature for a plain DQN prior.")
     ] = None,
     no_prior_in_tree: Annotated[
-        bool, typer.Option(help="Leave log pi out of the tree policy (authors' code).")
+        bool, typer.Option(help="MCTS: leave log pi out of the tree policy (authors' code).")
     ] = False,
     workers: Annotated[
         int,
         typer.Option(
-            help="Processes per decision (root parallelization, iterations split; pays on "
-            "highway-env, not on cheap envs like CartPole)."
+            help="MCTS: processes per decision (root parallelization, iterations split; pays "
+            "on highway-env, not on cheap envs like CartPole)."
         ),
     ] = 1,
     out: EvalOutOption = None,
     as_json: JsonOption = False,
 ) -> None:
-    """Zero-shot customization: residual max-entropy MCTS with the simulator as the model."""
+    """Zero-shot customization with the simulator as the model: residual max-entropy MCTS
+    (discrete actions) or residual MPPI (continuous actions)."""
     from rich.progress import Progress
 
     from rqcli.evaluation import summary_table, write_eval_outputs
-    from rqcli.planning import PlanSettings, decision_line
+    from rqcli.planning import MPPISettings, PlanSettings, decision_line
     from rqcli.planning import plan as run_plan
     from rqcli.tasks import get_task
 
-    settings = PlanSettings(
-        iterations=iterations,
-        horizon=horizon,
-        omega_prime=omega_prime,
-        alpha_hat=alpha_hat,
-        epsilon=epsilon,
-        gamma=gamma,
-        tree_policy_uses_prior=not no_prior_in_tree,
-        max_steps=max_steps,
-        workers=workers,
-    )
     task_obj = get_task(task)
+    if planner == "auto":
+        import gymnasium as gym
+
+        discrete = isinstance(task_obj.spaces()[1], gym.spaces.Discrete)
+        planner = "mcts" if discrete else "mppi"
+    w = number_or_word(omega_prime, "--omega-prime", ("auto", "prior"))
+    if planner == "mppi":
+        settings = MPPISettings(
+            samples=samples,
+            horizon=16 if horizon is None else horizon,
+            lam=lam,
+            noise_std=noise_std,
+            omega_prime="auto" if w is None else w,
+            iterations=1 if iterations is None else iterations,
+            gamma=gamma,
+            max_steps=max_steps,
+            threads=threads,
+        )
+    elif planner == "mcts":
+        settings = PlanSettings(
+            iterations=150 if iterations is None else iterations,
+            horizon=6 if horizon is None else horizon,
+            omega_prime=1.0 if w is None else w,
+            alpha_hat=alpha_hat,
+            epsilon=epsilon,
+            gamma=gamma,
+            tree_policy_uses_prior=not no_prior_in_tree,
+            max_steps=max_steps,
+            workers=workers,
+        )
+    else:
+        raise RQError(f"unknown --planner '{planner}'; choose auto, mcts or mppi")
     per_episode = max_steps or task_obj.max_episode_steps
     bar, tid = Progress(console=err_console, disable=as_json), None
 
@@ -83,7 +125,7 @@ def plan(
         nonlocal tid
         if tid is None:  # started at the first step, so an input error prints alone
             bar.start()
-            title = f"planning {task_obj.name} ({iterations} it x H{horizon})"
+            title = f"planning {task_obj.name} ({planner}, H{settings.horizon})"
             tid = bar.add_task(title, total=episodes * per_episode)
         bar.update(tid, completed=i * per_episode + step)
 

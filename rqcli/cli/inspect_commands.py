@@ -27,29 +27,26 @@ def envs(as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = 
     if as_json:
         print_json(rows)
         return
+    # Task names, ids and spaces are what users type: never wrapped or cut; the long texts
+    # (basic reward, success) follow the table as one line per task, so 80 columns suffice.
     table = Table(title="rq tasks (any gymnasium id also works as --task / --env)")
-    for col in (
-        "task",
-        "env id",
-        "actions",
-        "basic reward r",
-        "default add-on r_R",
-        "metrics",
-        "success",
-    ):
-        table.add_column(col)
+    for col in ("task", "env id", "actions"):
+        table.add_column(col, no_wrap=True)
+    table.add_column("default add-on r_R", overflow="fold")
+    details = []
     for r in rows:
-        cells = (
-            r["task"],
-            r["env_id"],
-            r["action_space"],
-            r["basic_reward"],
-            r["default_addon"],
-            ", ".join(r["metrics"]),
-            r["success"],
-        )
+        env_id, _, note = r["env_id"].partition(" (")
+        cells = (r["task"], env_id, r["action_space"], r["default_addon"])
         table.add_row(*(escape(c) for c in cells))
+        extra = f" ({note}" if note else ""
+        details.append(
+            f"[bold]{escape(r['task'])}[/]{escape(extra)}: r = {escape(r['basic_reward'])}; "
+            f"success = {escape(r['success'])}; metrics: {escape(', '.join(r['metrics']))}"
+        )
     console.print(table)
+    console.print("basic reward r, success and metrics per task:")
+    for line in details:
+        console.print(line, highlight=False)
 
 
 @addon_app.command("check")

@@ -10,6 +10,7 @@ import typer
 from rqcli.cli.app import (
     CheckpointOption,
     ConfigOption,
+    DeviceOption,
     EvalEpisodesOption,
     ExtraStepsOption,
     HpOption,
@@ -61,6 +62,7 @@ def train_prior_cmd(
     ] = None,
     extra_timesteps: ExtraStepsOption = None,
     eval_episodes: EvalEpisodesOption = 20,
+    device: DeviceOption = "cpu",
     as_json: MetricsJsonOption = False,
 ) -> None:
     """Train a prior on the task's basic reward (RL, or GAIL/BC from an expert)."""
@@ -84,8 +86,11 @@ def train_prior_cmd(
             checkpoint_every=checkpoint_every,
             eval_episodes=eval_episodes,
             progress=progress,
+            device=device,
         )
     elif method in ("gail", "bc"):
+        if device != "cpu":
+            raise RQError(f"--device {device}: gail and bc train on the cpu; drop --device")
         # the two imitation learners take the same demonstrations, output and evaluation options
         shared = dict(
             expert=expert,
@@ -213,6 +218,7 @@ def customize(
     ] = None,
     extra_timesteps: ExtraStepsOption = None,
     eval_episodes: EvalEpisodesOption = 20,
+    device: DeviceOption = "cpu",
     as_json: MetricsJsonOption = False,
     load_final: LoadFinalOption = False,
     load_best: LoadBestOption = False,
@@ -259,6 +265,7 @@ def customize(
         warmstart_scale=warmstart_scale,
         checkpoint_every=checkpoint_every,
         eval_episodes=eval_episodes,
+        device=device,
         progress=not as_json,
         on_scale=show_scale,
     )

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
-import numpy as np
 
+from rqcli.checks import check_count, check_seed, is_int
 from rqcli.comparison.methods import MCTS_DEFAULTS, MCTS_KEYS, METHODS
 from rqcli.errors import RQError
 
@@ -44,29 +44,22 @@ def _check_methods(methods: Iterable[str]) -> list[str]:
     return out
 
 
-def _is_int(x: Any) -> bool:
-    return isinstance(x, int | np.integer) and not isinstance(x, bool)
-
-
 def _check_seeds(seeds: Iterable[int] | int) -> list[int]:
-    """Non-negative integer seeds, de-duplicated in order (one int is one seed)."""
-    if _is_int(seeds):
+    """Integer seeds in [0, 2**31 - 1], de-duplicated in order (one int is one seed)."""
+    if is_int(seeds):
         seeds = [seeds]
     out: list[int] = []
     for s in seeds:
-        if not _is_int(s) or s < 0:
-            raise RQError(f"seeds must be non-negative integers, got {s!r}")
-        if int(s) not in out:
-            out.append(int(s))
+        s = check_seed(s, "seeds")
+        if s not in out:
+            out.append(s)
     if not out:
         raise RQError("give at least one seed")
     return out
 
 
 def _check_positive_int(value: Any, flag: str) -> int:
-    if not _is_int(value) or value < 1:
-        raise RQError(f"{flag} must be a positive integer, got {value!r}")
-    return int(value)
+    return check_count(value, flag)
 
 
 def check_inputs(methods, seeds, episodes, mcts_episodes, timesteps, checkpoint_every):
@@ -216,4 +209,4 @@ def _number(value: Any, name: str) -> float:
 
 def _int_or_as_is(value: Any) -> Any:
     """numpy integers as int; anything else unchanged, for PlanSettings to check."""
-    return int(value) if _is_int(value) else value
+    return int(value) if is_int(value) else value

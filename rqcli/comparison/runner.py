@@ -40,6 +40,7 @@ from rqcli.comparison.report import build_results, write_plots, write_tables
 from rqcli.comparison.units import Fingerprints, Unit, make_fingerprints, make_units, split_finished
 from rqcli.errors import RQError
 from rqcli.io_utils import atomic_write_json
+from rqcli.omega import parse_alpha_hat, parse_omega_prime
 
 if TYPE_CHECKING:
     from rqcli.addons import AddOn
@@ -113,6 +114,11 @@ def compare(
     runner = get_backend(backend, workers, address)  # a missing Ray fails here, before loading
     inputs = load_inputs(task, prior, addon, prior_temperature, methods)
     check_mcts_keys(mcts_kwargs)
+    # refused here, not in every unit: the settings every trained method shares
+    if omega_prime is not None:
+        parse_omega_prime(omega_prime)
+    if alpha_hat is not None:
+        parse_alpha_hat(alpha_hat, inputs.prior.discrete)
     mcts = None
     if "mcts" in methods:
         n_plan = min(episodes, mcts_episodes)

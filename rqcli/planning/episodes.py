@@ -19,6 +19,7 @@ from rqcli.channels import make_env
 from rqcli.errors import RQError
 from rqcli.planning.base import Planner, SearchStats
 from rqcli.planning.mcts import ResidualMENTS
+from rqcli.planning.mppi import MPPISettings, ResidualMPPI
 from rqcli.planning.parallel import RootParallelPlanner
 from rqcli.planning.settings import PlanSettings
 from rqcli.planning.simulators import snapshot
@@ -30,18 +31,33 @@ Progress = Callable[[int, int], None]
 
 
 def make_planner(
-    prior: Any, n_actions: int, settings: PlanSettings, make_sim: Callable[[], gym.Env]
+    prior: Any,
+    n_actions: int | None,
+    settings: PlanSettings | MPPISettings,
+    make_sim: Callable[[], gym.Env],
+    task: Task | None = None,
+    addon: AddOn | None = None,
 ) -> Planner:
-    """The planner the settings ask for: root-parallel when ``workers > 1``, else one process
-    (with the settings' simulator strategy)."""
+    """The planner the settings ask for: residual MPPI for :class:`MPPISettings` (on the
+    batch simulator of ``task``, scoring ``addon``); for MCTS root-parallel when
+    ``workers > 1``, else one process (with the settings' simulator strategy)."""
+    if isinstance(settings, MPPISettings):
+        from rqcli.planning.batch_sims import batch_simulator
+
+        sim = batch_simulator(task, addon, make_sim, settings.simulator, settings.threads)
+        return ResidualMPPI(prior, settings, sim)
     if settings.workers > 1:
         return RootParallelPlanner(prior, n_actions, settings, make_sim)
     return ResidualMENTS(prior, n_actions, settings, make_sim=make_sim)
 
 
 def prepare(
-    task: Task | str, addon: AddOn | str | None, episodes: int, default_addon: bool = False
-) -> tuple[Task, AddOn, int]:
+    task: Task | str,
+    addon: AddOn | str | None,
+    episodes: int,
+    default_addon: bool = False,
+    planner: str = "mcts",
+) -> tuple[Task, AddOn, int | None]:
     """The checks of a planning run's inputs -> (task, add-on, number of actions).
 
     The task must have discrete actions; an add-on is required (the planner plans with r_R
@@ -51,11 +67,18 @@ def prepare(
     """
     task = get_task(task) if isinstance(task, str) else task
     _, act_space = task.spaces()
-    if not isinstance(act_space, gym.spaces.Discrete):
+    if planner not in ("mcts", "mppi"):
+        raise RQError(f"unknown --planner {planner!r}; choose mcts (discrete) or mppi (continuous)")
+    if planner == "mppi" and not isinstance(act_space, gym.spaces.Box):
+        raise RQError(
+            f"the MPPI planner needs continuous (Box) actions; task '{task.name}' has "
+            f"{type(act_space).__name__} actions: use --planner mcts"
+        )
+    if planner == "mcts" and not isinstance(act_space, gym.spaces.Discrete):
         raise RQError(
             f"the MCTS planner needs discrete actions; task '{task.name}' has a continuous "
-            f"action space: use `rq customize PRIOR.zip --addon FILE --task {task.name}` "
-            "(residual SAC) instead"
+            f"action space: use --planner mppi (residual MPPI), or `rq customize PRIOR.zip "
+            f"--addon FILE --task {task.name}` (residual SAC)"
         )
     if addon is None and default_addon and task.default_addon:
         addon = task.default_addon_path
@@ -64,7 +87,7 @@ def prepare(
     addon = load_addon(addon, task) if not isinstance(addon, AddOn) else addon
     if isinstance(episodes, bool) or int(episodes) != episodes or episodes < 1:
         raise RQError(f"--episodes must be an integer of at least 1; got {episodes!r}")
-    return task, addon, int(act_space.n)
+    return task, addon, int(act_space.n) if planner == "mcts" else None
 
 
 def plan_episodes(
@@ -115,7 +138,7 @@ def run_episodes(
         return sim
 
     records = []
-    with make_planner(prior, n_actions, settings, make_sim) as planner:
+    with make_planner(prior, n_actions, settings, make_sim, task, addon) as planner:
         real = make_env(task, addon, channel="addon", monitor=False)
         try:
             for i in range(int(episodes)):

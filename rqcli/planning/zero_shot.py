@@ -8,11 +8,14 @@ every action (:func:`rqcli.planning.episodes.run_episodes`) and summarizes them;
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from typing import Any
 
 from rqcli.addons import AddOn
+from rqcli.checks import check_seed
 from rqcli.errors import RQError
 from rqcli.planning.episodes import Progress, prepare, run_episodes
+from rqcli.planning.mppi import MPPISettings
 from rqcli.planning.settings import PlanSettings
 from rqcli.tasks import Task
 
@@ -26,20 +29,24 @@ def plan(
     task: Task | str,
     prior: Any,
     addon: AddOn | str | os.PathLike | None = None,
-    settings: PlanSettings | None = None,
+    settings: PlanSettings | MPPISettings | None = None,
     episodes: int = 10,
     seed: int = 0,
     prior_temperature: float | None = None,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
-    """Play ``episodes`` episodes with residual max-entropy MCTS choosing every action.
+    """Play ``episodes`` episodes with a planner choosing every action: residual max-entropy
+    MCTS (discrete actions, :class:`PlanSettings`) or residual MPPI (continuous actions,
+    :class:`~rqcli.planning.mppi.MPPISettings`).
 
-    :param task: a Task or its name; its actions must be discrete
+    :param task: a Task or its name; discrete actions for MCTS, Box actions for MPPI
     :param prior: a prior zip (loaded with :func:`rqcli.serialization.load_prior`) or an
         object with ``log_prob_all`` (used as it is)
     :param addon: an AddOn or its file; None: the task's default add-on (an RQError if it has
         none)
-    :param settings: the planner (:class:`PlanSettings`; None: the defaults)
+    :param settings: the planner (:class:`PlanSettings` or ``MPPISettings``; None: MCTS's
+        defaults). MPPI's ``omega_prime`` ``auto``/``prior`` is resolved here
+        (:func:`rqcli.omega.resolve_omega_prime`, with alpha_hat = lambda)
     :param episodes: episode ``i`` is reset with ``seed + i``
     :param seed: see above
     :param prior_temperature: Boltzmann temperature for a plain DQN prior zip
@@ -50,7 +57,9 @@ def plan(
         episodes and ``planner``, the settings (``gamma`` resolved)
     """
     settings = settings if settings is not None else PlanSettings()
-    task_obj, addon_obj, n_actions = prepare(task, addon, episodes, default_addon=True)
+    seed = check_seed(seed)
+    kind = "mppi" if isinstance(settings, MPPISettings) else "mcts"
+    task_obj, addon_obj, n_actions = prepare(task, addon, episodes, True, planner=kind)
     if isinstance(prior, str | os.PathLike):
         # imported here: loading zips pulls in stable-baselines3 and torch
         from rqcli.serialization import load_prior
@@ -60,6 +69,17 @@ def plan(
         raise RQError("prior_temperature applies to a prior zip, not to a loaded prior")
     else:
         prior_obj = prior
+    if kind == "mppi" and not isinstance(settings.omega_prime, int | float):
+        from rqcli.omega import resolve_omega_prime
+
+        scale = resolve_omega_prime(
+            settings.omega_prime, prior_obj, task_obj, addon_obj, settings.lam, seed=seed
+        )
+        settings = replace(settings, omega_prime=scale.omega_prime)
+    elif kind == "mppi":
+        from rqcli.omega import parse_omega_prime
+
+        parse_omega_prime(settings.omega_prime)
     records = run_episodes(
         task_obj, addon_obj, n_actions, prior_obj, episodes, seed, settings, progress
     )
