@@ -80,6 +80,8 @@ class CustomizeSettings:
     :param omega: ``full`` only: the weight of the basic reward r
     :param eval_every: also evaluate every N env steps on fixed episodes (deterministic, seeds
         ``EVAL_SEED + i``) into ``eval_curve.csv`` (:mod:`rqcli.eval_curve`); None: no curve
+    :param eval_points: instead of ``eval_every``: that many evaluations evenly spaced over
+        the run's budget (``eval_every = timesteps // eval_points``)
     :param eval_curve_episodes: episodes of each of those evaluations
     :param device: torch device of the networks: ``cpu`` (default), ``cuda[:N]``, ``mps`` or
         ``auto`` (:func:`rqcli.runtime.resolve_device`)
@@ -100,6 +102,7 @@ class CustomizeSettings:
     eval_episodes: int = 20
     omega: float = 1.0
     eval_every: int | None = None
+    eval_points: int | None = None
     eval_curve_episodes: int = 20
     device: str = "cpu"
 
@@ -120,6 +123,7 @@ class CustomizeSettings:
         check_count(self.eval_curve_episodes, "--eval-curve-episodes")
         for flag, value in (
             ("--eval-every", self.eval_every),
+            ("eval_points", self.eval_points),
             ("--warmstart-steps", self.warmstart_steps),
         ):
             check_optional_count(value, flag, minimum=0 if flag == "--warmstart-steps" else 1)
@@ -202,6 +206,9 @@ def customize(
         hp_all.setdefault("target_entropy", round(scale.prior_entropy, 4))
     total = int(s.timesteps if s.timesteps is not None else hp_all.get("n_timesteps", 1e5))
     hp_all["n_timesteps"] = total
+    if s.eval_every is not None and s.eval_points is not None:
+        raise RQError("give eval_every or eval_points, not both")
+    eval_every = max(total // s.eval_points, 1) if s.eval_points else s.eval_every
 
     config = {
         "kind": "customized",
@@ -228,7 +235,8 @@ def customize(
         "hyperparams": yaml_safe(hp_all),
         "prior_scale": scale.as_dict(),
         "checkpoint_every": s.checkpoint_every,
-        "eval_every": s.eval_every,
+        "eval_every": eval_every,
+        "eval_curve_episodes": s.eval_curve_episodes if eval_every else None,
     }
     with claim_run_dir(out, runs_root, task.name, algo, s.seed, command) as run_dir:
         # a set-up failure (bad --hp) removes what the claim made
@@ -246,8 +254,8 @@ def customize(
             device=s.device,
         )
         curve = (
-            [EvalCurve(task, addon_obj, run_dir / CURVE_FILE, s.eval_every, s.eval_curve_episodes)]
-            if s.eval_every
+            [EvalCurve(task, addon_obj, run_dir / CURVE_FILE, eval_every, s.eval_curve_episodes)]
+            if eval_every
             else []
         )
         result = _learn(

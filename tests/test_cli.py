@@ -112,9 +112,12 @@ def test_plan_render_trajectories(demo_dir, tmp_path):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["plan", "--task", "mountaincar", "--prior", "PRIOR"], "needs discrete actions"),
+        (
+            ["plan", "--task", "mountaincar", "--prior", "PRIOR", "--planner", "mcts"],
+            "needs discrete actions",
+        ),
         (["plan", "--task", "cartpole", "--prior", "PRIOR", "--iterations", "0"], "at least 1"),
-        (["eval", "PRIOR", "--episodes", "0"], "--episodes must be a positive integer"),
+        (["eval", "PRIOR", "--episodes", "0"], "--episodes must be an integer in [1, "),
         (["eval", "missing.zip"], "not found"),
         (
             ["compare", "--task", "cartpole", "--prior", "PRIOR", "--methods", "prior,magic"],
@@ -127,7 +130,7 @@ def test_plan_render_trajectories(demo_dir, tmp_path):
         ),
         (
             ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--omega-prime", "0"],
-            "--omega-prime must be a finite number > 0",
+            "--omega-prime must be a number in (0, 1e+06]",
         ),
         (
             [
@@ -138,11 +141,11 @@ def test_plan_render_trajectories(demo_dir, tmp_path):
                 "--omega-prime",
                 "nan",
             ],
-            "--omega-prime must be a finite number > 0",
+            "--omega-prime must be a number in (0, 1e+06]",
         ),
         (
             ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--alpha-hat", "inf"],
-            "--alpha-hat must be a finite number > 0",
+            "--alpha-hat must be a number in (0, 1e+06]",
         ),
         (
             ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--omega-prime", "x"],

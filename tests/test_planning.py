@@ -758,6 +758,7 @@ def test_planning_modules_import_no_cycle_and_no_higher_layer():
     root = Path(__file__).resolve().parents[1] / "rqcli" / "planning"
     allowed = {"rqcli.addons", "rqcli.channels", "rqcli.errors", "rqcli.priors", "rqcli.tasks"}
     allowed |= {"rqcli.serialization", "rqcli.evaluation", "rqcli.tasks.highway"}
+    allowed |= {"rqcli.checks", "rqcli.omega"}  # foundation checks; omega' resolution (MPPI)
     graph = {}
     for path in root.glob("*.py"):
         name = f"rqcli.planning.{path.stem}"

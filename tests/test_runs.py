@@ -351,12 +351,20 @@ def test_resume_refuses_another_prior_or_addon(tmp_path):
 
 
 # ---- divergence, Ctrl-C, kill -9 -------------------------------------------------------------------
+@pytest.mark.filterwarnings("ignore::UserWarning")  # the add-on outweighs the prior, on purpose
 def test_a_diverging_run_stops_and_keeps_the_last_good_checkpoint(tmp_path):
+    # a learning rate that blows up is refused up front (hyperparameter ranges); what still
+    # diverges is a reward far beyond float32: rewards that overflow the replay buffer
+    from rqcli.customization import customize
+
+    prior = save(soft_dqn_model(), tmp_path / "prior.zip")
+    huge = tmp_path / "huge.yaml"
+    huge.write_text("task: cartpole\nexpression: 3e38 * (2 + abs(x))\n")
     out = tmp_path / "run"
-    hp = HP[:1] + ["learning_starts=600", "train_freq=50", "gradient_steps=5", "learning_rate=1e12"]
+    hp = HP[:1] + ["learning_starts=600", "train_freq=50", "gradient_steps=5"]
     with pytest.raises(RQError) as err:
-        train_prior("cartpole", "soft-dqn", timesteps=3000, out=out, checkpoint_every=500,
-                    eval_episodes=0, progress=False, hp=hp)  # fmt: skip
+        customize(prior, huge, task="cartpole", timesteps=3000, out=out, checkpoint_every=500,
+                  eval_episodes=0, progress=False, hp=hp, omega_prime=1.0)  # fmt: skip
     ckpt = out / "checkpoints"
     # the first gradient updates (after the rollout ending at 650) blow the loss up
     assert re.fullmatch(

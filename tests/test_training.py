@@ -569,7 +569,9 @@ def test_imitation_bad_input(tmp_path, experts):
             progress=False,
             eval_episodes=0,
         )
-    with pytest.raises(RQError, match="at least 1"):
+    with pytest.raises(
+        RQError, match=r"--episodes \(demonstration episodes\) must be an integer in \[1, "
+    ):
         collect_demos(experts["cartpole"], "cartpole", episodes=0)
     with pytest.raises(RQError, match="demonstrations not found"):
         train_bc(

@@ -71,11 +71,16 @@ def bars_plot(results: Mapping[str, Any], out: str | os.PathLike) -> Path:
             names.append(_label(results, m))
             cols.append(colors[m])
         x = np.arange(len(means))
-        ax.bar(x, means, yerr=stds, color=cols, capsize=4, edgecolor="black", linewidth=0.5)
+        err = np.array([stds, stds], dtype=np.float64).reshape(2, -1)
+        if col.get("percent"):  # a rate's error bar stays inside [0, 100] %
+            m = np.asarray(means, dtype=np.float64)
+            err = np.stack([np.minimum(err[0], m), np.minimum(err[1], 100.0 - m)])
+        ax.bar(x, means, yerr=err, color=cols, capsize=4, edgecolor="black", linewidth=0.5)
         ax.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
         arrow = " (lower is better)" if col.get("lower_is_better") else ""
         unit = " [%]" if col.get("percent") else ""
         ax.set_title(f"{col['label']}{unit}{arrow}", fontsize=9)
+        ax.set_ylabel("%" if col.get("percent") else col.get("unit", col["label"]), fontsize=8)
         ax.grid(axis="y", alpha=0.3)
     for ax in axes[n:]:
         ax.set_visible(False)
@@ -132,8 +137,10 @@ def curves_plot(
         ("addon_return", "add-on return"),
     ),
     title: str = "",
+    per: str = "training episode",
 ) -> Path:
-    """``curves[method]`` = one list of learning-curve rows per seed (``runs.read_curve``).
+    """``curves[method]`` = one list of learning-curve rows per seed (``runs.read_curve``);
+    ``per`` names what a row is (``training episode`` or ``evaluation``).
 
     ``reference[name][key]`` draws a dashed horizontal line (e.g. the prior's eval return).
     """
@@ -180,10 +187,9 @@ def curves_plot(
                     label=f"{ref_name} (eval)",
                 )
         ax.set_xlabel("env steps")
-        ax.set_ylabel(f"{name} per training episode")
-        ax.set_title(
-            f"{name} (rolling mean over {window} episodes; band: ±1 std over seeds)", fontsize=9
-        )
+        ax.set_ylabel(f"{name} per episode (mean of each {per})")
+        smooth = f"rolling mean over {window} episodes; " if window > 1 else ""
+        ax.set_title(f"{name} ({smooth}band: ±1 std over seeds)", fontsize=9)
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)

@@ -262,16 +262,20 @@ def write_plots(
 ) -> dict[str, str]:
     """``bars.png``, ``scatter.png`` and (when a trained run logged episodes) ``curves.png``."""
     from rqcli.comparison.plots import bars_plot, curves_plot, scatter_plot
+    from rqcli.eval_curve import CURVE_FILE
     from rqcli.runs import read_curve
 
     files = {
         "bars": str(bars_plot(results, out / "bars.png")),
         "scatter": str(scatter_plot(results, out / "scatter.png")),
     }
+    # periodic deterministic evaluations on the same episodes when the runs have them
+    # (eval_curve.csv), else the training episodes (learning_curve.csv)
     curves: dict[str, list[list[dict]]] = {}
+    evaluated = all((u.dir / CURVE_FILE).exists() for u in units if u.trained and u in done)
     for u in units:
         if u.trained and u in done:
-            rows = read_curve(u.dir / "learning_curve.csv")
+            rows = read_curve(u.dir / (CURVE_FILE if evaluated else "learning_curve.csv"))
             if rows:
                 curves.setdefault(u.method, []).append(rows)
     if curves:
@@ -281,13 +285,22 @@ def write_plots(
             reference = {
                 "prior": {k: prior_agg[k]["mean"] for k in ("basic_return", "addon_return")}
             }
+        n_eval = len(curves[next(iter(curves))][0]) if evaluated else 0
+        title = (
+            f"{results['task']}: deterministic evaluations during training ({n_eval} points; "
+            "the prior on the report's episodes)"
+            if evaluated
+            else f"{results['task']}: training episodes of each trained method"
+        )
         files["curves"] = str(
             curves_plot(
                 curves,
                 out / "curves.png",
                 labels=METHOD_LABELS,
                 reference=reference,
-                title=f"{results['task']}: training episodes of each trained method",
+                window=1 if evaluated else 20,
+                per="evaluation" if evaluated else "training episode",
+                title=title,
             )
         )
     return files

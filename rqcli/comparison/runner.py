@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rqcli.backends import Backend, GridStatus, Job, get_backend
+from rqcli.checks import check_count
 from rqcli.comparison.execute import UnitSpec, prime, run_unit
 from rqcli.comparison.inputs import (
     Inputs,
@@ -85,8 +86,14 @@ def compare(
     backend: str | Backend = "local",
     workers: int | None = None,
     address: str | None = None,
+    curve_points: int = 10,
+    curve_episodes: int = 10,
 ) -> dict[str, Any]:
     """Train (where needed) and evaluate ``methods`` x ``seeds``; write the report to ``out``.
+
+    ``curve_points``: every trained run is also evaluated (deterministic, episodes
+    ``EVAL_SEED + i`` for i < ``curve_episodes``) at that many evenly spaced points of its
+    budget; ``curves.png`` plots those evaluations (0: no evaluations, the training episodes).
 
     ``task``: a task name or Task (required: a comparison is about one task). ``addon``: the
     add-on file (None: the task's default add-on). ``timesteps``: env steps per trained run
@@ -130,6 +137,11 @@ def compare(
         alpha_hat=alpha_hat,
         prior_temperature=prior_temperature,
     )
+    if check_count(curve_points, "curve_points", minimum=0):
+        train_settings.update(
+            eval_points=curve_points,
+            eval_curve_episodes=check_count(curve_episodes, "curve_episodes"),
+        )
     cmp = _comparison(inputs, episodes, check_out(out), train_settings, checkpoint_every, mcts)
     settings = _settings_record(cmp, methods, seeds, train_settings)
     units = make_units(methods, seeds, cmp.out / "runs")

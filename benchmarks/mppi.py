@@ -1,0 +1,209 @@
+"""Residual MPPI (``rq plan --planner mppi``): speed of the batched planner against the same
+planner stepping one env copy per sample in Python, and zero-shot quality against the prior.
+
+    .venv/bin/python benchmarks/mppi.py speed   [--states 10] [--samples 64] [--horizon 16]
+    .venv/bin/python benchmarks/mppi.py quality --task hopper --prior priors/hopper/sac.zip \
+        --episodes 5 [--max-steps 1000] [--omega-prime prior] [--noise-std 0.3] [--lam 1]
+
+``speed``: Hopper-v5 with the shipped prior (``priors/hopper/sac.zip``). Along one prior
+episode, at ``--states`` states, each variant plans one decision from the same snapshot with
+the same seed: ``batched xT`` (``mujoco.rollout`` with T threads, vectorized observations,
+batched add-on and log pi) and ``loop`` (one env copy restored and stepped K x H times through
+rq's reward channels; log pi batched the same way). Reported: ms per decision, simulated env
+steps per second, and the share of the decision spent outside the simulator.
+
+``quality``: ``--episodes`` episodes of the prior and of the planner (episode i seeded
+1e6 + i, the evaluation seeds of ``rq eval``), basic / add-on returns, success and the task's
+metrics. Results are appended to ``benchmarks/results/mppi.json`` and rendered to
+``benchmarks/results/mppi.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+from common import RESULTS
+
+from rqcli.addons import load_addon
+from rqcli.channels import make_env
+from rqcli.evaluation import EVAL_SEED, evaluate
+from rqcli.io_utils import atomic_write_json, atomic_write_text
+from rqcli.planning import MPPISettings, ResidualMPPI, plan, snapshot
+from rqcli.planning.batch_sims import batch_simulator
+from rqcli.serialization import load_prior
+from rqcli.tasks import get_task
+
+OUT_JSON = RESULTS / "mppi.json"
+
+
+def speed(args) -> dict:
+    task = get_task("hopper")
+    addon = load_addon(task.default_addon_path, task)
+    prior = load_prior(args.prior, task)
+
+    def make():
+        return make_env(task, addon, channel="addon", monitor=False)
+
+    real = make()
+    obs, _ = real.reset(seed=EVAL_SEED)
+    states = []
+    for t in range(args.states * 10):
+        if t % 10 == 0:
+            states.append((snapshot(real), obs))
+        action, _ = prior.predict(obs[None], deterministic=True)
+        obs, _, term, trunc, _ = real.step(action.reshape(-1))
+        if term or trunc:
+            break
+    variants = {f"batched x{n}": ("auto", n) for n in (1, 2)}
+    variants["loop"] = ("loop", 1)
+    rows = {}
+    for name, (kind, threads) in variants.items():
+        s = MPPISettings(
+            samples=args.samples, horizon=args.horizon, omega_prime=0.04, simulator=kind
+        )
+        planner = ResidualMPPI(prior, s, batch_simulator(task, addon, make, kind, threads))
+        planner.reset(0)
+        planner.plan(states[0][1], states[0][0])  # warm up (first nominal rollout)
+        total = physics = steps = 0.0
+        actions = []
+        for state, o in states:
+            planner.reset(0)
+            planner.nominal = np.zeros((args.horizon, 3))  # the same start for every variant
+            t0 = time.perf_counter()
+            actions.append(planner.plan(o, state))
+            total += time.perf_counter() - t0
+            physics += planner.stats.env_step_time
+            steps += planner.stats.env_steps
+        planner.close()
+        n = len(states)
+        rows[name] = {
+            "ms_per_decision": 1000 * total / n,
+            "env_steps_per_s": steps / total,
+            "outside_simulator_share": 1 - physics / total,
+            "actions": np.asarray(actions).tolist(),
+        }
+        print(name, {k: round(v, 3) for k, v in rows[name].items() if k != "actions"})
+    base = rows["loop"]["ms_per_decision"]
+    for r in rows.values():
+        r["speedup_vs_loop"] = base / r["ms_per_decision"]
+    same = all(
+        np.allclose(rows[n]["actions"], rows["loop"]["actions"], atol=1e-6) for n in rows
+    )
+    return {
+        "kind": "speed",
+        "task": "hopper",
+        "samples": args.samples,
+        "horizon": args.horizon,
+        "states": len(states),
+        "same_actions_as_loop": bool(same),
+        "rows": {n: {k: v for k, v in r.items() if k != "actions"} for n, r in rows.items()},
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+    }
+
+
+def quality(args) -> dict:
+    task = get_task(args.task)
+    addon = load_addon(task.default_addon_path, task)
+    prior = load_prior(args.prior, task)
+    t0 = time.time()
+    base = evaluate(prior, task, addon=addon, episodes=args.episodes, seed=EVAL_SEED)["summary"]
+    w = args.omega_prime
+    w = float(w) if w not in ("auto", "prior") else w
+    settings = MPPISettings(
+        samples=args.samples,
+        horizon=args.horizon,
+        lam=args.lam,
+        noise_std=args.noise_std,
+        omega_prime=w,
+        max_steps=args.max_steps,
+    )
+    t1 = time.time()
+    res = plan(task, prior, addon, settings, episodes=args.episodes, seed=EVAL_SEED)
+    summ = res["summary"]
+    print(json.dumps({k: summ[k] for k in ("basic_return", "addon_return", "success_rate")}))
+    return {
+        "kind": "quality",
+        "task": args.task,
+        "prior": args.prior,
+        "episodes": args.episodes,
+        "max_steps": args.max_steps,
+        "planner": summ["planner"],
+        "prior_summary": base,
+        "mppi_summary": summ,
+        "wall_time_s": {"prior": t1 - t0, "mppi": time.time() - t1},
+    }
+
+
+def render(results: list[dict]) -> str:
+    lines = ["# Residual MPPI (`rq plan --planner mppi`)", "", "Written by `benchmarks/mppi.py`."]
+    for r in results:
+        if r["kind"] == "speed":
+            lines += [
+                "",
+                f"## Speed: Hopper-v5, K = {r['samples']}, H = {r['horizon']}, "
+                f"{r['states']} states of a prior episode ({r['machine']})",
+                "",
+                f"Same actions as the loop planner at every state: {r['same_actions_as_loop']}.",
+                "",
+                "| variant | ms / decision | env steps / s | outside the simulator | vs loop |",
+                "|---|---|---|---|---|",
+            ]
+            for name, row in r["rows"].items():
+                lines.append(
+                    f"| {name} | {row['ms_per_decision']:.1f} | {row['env_steps_per_s']:.0f} | "
+                    f"{100 * row['outside_simulator_share']:.0f} % | {row['speedup_vs_loop']:.2f}x |"
+                )
+        else:
+            p, m, s = r["prior_summary"], r["mppi_summary"], r["planner"]
+            metric = get_task(r["task"]).metrics[0].name
+            lines += [
+                "",
+                f"## Quality: {r['task']}, {r['episodes']} episodes (seeds 1e6 + i)"
+                + (f", cut at {r['max_steps']} steps" if r["max_steps"] else ""),
+                "",
+                f"Planner: K {s['samples']}, H {s['horizon']}, lambda {s['lam']}, noise "
+                f"{s['noise_std']}, omega' {s['omega_prime']:.4g}, gamma {s['gamma']:.3g}; "
+                f"{m['decisions_per_second']:.2f} decisions/s; prior `{r['prior']}`.",
+                "",
+                f"| policy | success | basic return | add-on return | {metric} |",
+                "|---|---|---|---|---|",
+            ]
+            for name, x in (("prior", p), ("residual MPPI", m)):
+                met = x.get(metric) or {}
+                lines.append(
+                    f"| {name} | {100 * (x.get('success_rate') or 0):.0f} % | "
+                    f"{x['basic_return']['mean']:.2f} ± {x['basic_return']['std']:.2f} | "
+                    f"{x['addon_return']['mean']:.2f} | {met.get('mean', float('nan')):.4g} |"
+                )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("what", choices=["speed", "quality"])
+    ap.add_argument("--task", default="hopper")
+    ap.add_argument("--prior", default="priors/hopper/sac.zip")
+    ap.add_argument("--states", type=int, default=10)
+    ap.add_argument("--samples", type=int, default=64)
+    ap.add_argument("--horizon", type=int, default=16)
+    ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--max-steps", type=int, default=None)
+    ap.add_argument("--omega-prime", default="prior")
+    ap.add_argument("--noise-std", type=float, default=0.3)
+    ap.add_argument("--lam", type=float, default=1.0)
+    args = ap.parse_args()
+    result = speed(args) if args.what == "speed" else quality(args)
+    old = json.loads(OUT_JSON.read_text()) if OUT_JSON.exists() else []
+    old = [r for r in old if not (r["kind"] == result["kind"] and r["task"] == result["task"])]
+    results = [*old, result]
+    atomic_write_json(OUT_JSON, results)
+    atomic_write_text(RESULTS / "mppi.md", render(results))
+
+
+if __name__ == "__main__":
+    main()
