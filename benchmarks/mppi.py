@@ -91,9 +91,7 @@ def speed(args) -> dict:
     base = rows["loop"]["ms_per_decision"]
     for r in rows.values():
         r["speedup_vs_loop"] = base / r["ms_per_decision"]
-    same = all(
-        np.allclose(rows[n]["actions"], rows["loop"]["actions"], atol=1e-6) for n in rows
-    )
+    same = all(np.allclose(rows[n]["actions"], rows["loop"]["actions"], atol=1e-6) for n in rows)
     return {
         "kind": "speed",
         "task": "hopper",

@@ -132,7 +132,7 @@ def run_demo(
     traj = trajectory_plot(
         {"prior": prior, "customized (residual)": residual},
         task_obj,
-        episodes=1,
+        episodes=min(episodes, 10),
         seed=seed,
         out=out / "trajectories.png",
     )

@@ -105,7 +105,7 @@ def trajectory_kind(task) -> TrajectoryKind:
         return TrajectoryKind(
             "cart_x",
             "step",
-            "cart position x",
+            "cart position x [m]",
             _obs0,
             over_time=True,
             title="cart position over time",
@@ -238,8 +238,10 @@ def trajectory_plot(
         finally:
             env.close()
 
-    fig = _new_figure()
-    ax = fig.add_subplot(1, 1, 1)
+    metric = task_obj.metrics[0] if task_obj.metrics else None
+    side = episodes > 1 and metric is not None
+    fig = _new_figure(figsize=(11, 4.8)) if side else _new_figure()
+    ax = fig.add_subplot(1, 2 if side else 1, 1)
     goals_drawn: set[int] = set()
     for (label, trajs), color in zip(
         trajectories.items(), _cycle(COLORS, len(trajectories)), strict=True
@@ -269,6 +271,10 @@ def trajectory_plot(
                 )
     if kind.name == "cart_x":
         ax.axhline(0.0, color="gray", linewidth=0.8, linestyle="--")
+        limit = float(getattr(task_obj.make().unwrapped, "x_threshold", 2.4))
+        for k, y in enumerate((-limit, limit)):
+            label = f"track limit ±{limit:g}" if k == 0 else None
+            ax.axhline(y, color="crimson", linewidth=1.0, linestyle=":", label=label)
     if kind.name == "position" and task_obj.env_id.startswith("MountainCar"):
         ax.axhline(0.45, color="gray", linewidth=0.8, linestyle="--", label="goal")
     if kind.name == "lane":
@@ -285,8 +291,30 @@ def trajectory_plot(
     ax.set_title(title or f"{task_obj.name}: {kind.title or kind.ylabel} ({seeds})")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best")
+    if side:  # what the numbers say: each policy's distribution of the metric over the episodes
+        _metric_panel(fig.add_subplot(1, 2, 2), trajectories, metric)
     path = _save(fig, out)
     return {"path": path, "kind": kind.name, "trajectories": trajectories}
+
+
+def _metric_panel(ax, trajectories: dict[str, list[dict]], metric) -> None:
+    """One box per policy: the episodes' values of the task's metric, each episode a dot."""
+    labels, values = [], []
+    for label, trajs in trajectories.items():
+        vals = [t["record"][metric.name] for t in trajs if t["record"] is not None]
+        labels.append(label)
+        values.append(vals)
+    colors = _cycle(COLORS, len(labels))
+    ax.boxplot(values, widths=0.5, showmeans=True)
+    rng = np.random.default_rng(0)
+    for k, (vals, color) in enumerate(zip(values, colors, strict=True)):
+        x = k + 1 + rng.uniform(-0.12, 0.12, len(vals))
+        ax.scatter(x, vals, s=12, color=color, alpha=0.7, zorder=3)
+    ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=8)
+    ax.set_ylabel(metric.description or metric.name)
+    n = max((len(v) for v in values), default=0)
+    ax.set_title(f"{metric.name} per episode ({n} episodes; triangle = mean)", fontsize=9)
+    ax.grid(axis="y", alpha=0.3)
 
 
 def _cycle(colors, n: int) -> list[str]:

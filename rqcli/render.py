@@ -22,6 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from rqcli.addons import AddOn, load_addon
 from rqcli.checks import check_count, check_optional_count, check_seed
 from rqcli.errors import RQError
 from rqcli.run_dirs import check_place
@@ -109,6 +110,18 @@ class _FrameWriter:
                 pass
 
 
+def overlay(frame: np.ndarray, text: str) -> np.ndarray:
+    """``frame`` with ``text`` in white on a dark band along its top edge."""
+    from PIL import Image, ImageDraw
+
+    image = Image.fromarray(np.ascontiguousarray(frame))
+    draw = ImageDraw.Draw(image)
+    left, top, right, bottom = draw.textbbox((4, 3), text)
+    draw.rectangle((0, 0, min(image.width, right + 4), bottom + 3), fill=(0, 0, 0))
+    draw.text((4, 3), text, fill=(255, 255, 255))
+    return np.asarray(image)
+
+
 def render_episodes(
     model,
     task,
@@ -119,13 +132,16 @@ def render_episodes(
     fps: float | None = None,
     every: int = 1,
     deterministic: bool = True,
+    addon=None,
 ) -> RenderResult:
     """Render ``episodes`` episodes of ``model`` on ``task`` into one GIF or MP4 at ``out``.
 
     ``model``: an object with SB3's ``predict`` or a path to a zip; ``task``: a Task or name.
     ``max_steps`` caps each episode's steps; ``fps`` defaults to the env's ``render_fps``
     (GIF: at most 50); ``every=k`` keeps one frame in k steps (plus each episode's first and
-    last frame). Returns ``RenderResult(path, frames)``.
+    last frame). Every frame shows the episode, the step and the returns so far (basic, and
+    the add-on's when ``addon``, an AddOn or its file, is given). Returns
+    ``RenderResult(path, frames)``.
     """
     from rqcli.channels import make_env
     from rqcli.evaluation import as_policy, rollout
@@ -148,7 +164,9 @@ def render_episodes(
     task_obj = get_task(task) if isinstance(task, str) else task
     _headless_env_vars()
     policy = as_policy(model, task_obj)
-    env = make_env(task_obj, None, channel="basic", monitor=False, render_mode="rgb_array")
+    if addon is not None and not isinstance(addon, AddOn):
+        addon = load_addon(addon, task_obj)
+    env = make_env(task_obj, addon, channel="basic", monitor=False, render_mode="rgb_array")
     try:
         rate = float(fps) if fps is not None else _default_fps(env)
         if fmt == ".gif":
@@ -157,19 +175,25 @@ def render_episodes(
             writer = _FrameWriter(tmp, fmt, rate)
             try:
                 for i in range(episodes):
-                    step = {"t": 0}
+                    step = {"t": 0, "basic": 0.0, "addon": 0.0}
 
-                    def on_step(e, obs, info, step=step):
+                    def on_step(e, obs, info, step=step, i=i):
                         # keep step 0 (the reset), every k-th step, and the last step
                         t = step["t"]
                         step["t"] += 1
+                        if info is not None and "rq" in info:
+                            step["basic"] += info["rq"]["basic"]
+                            step["addon"] += info["rq"]["addon"]
                         last = (
                             info is not None
                             and bool(info.get("rq_episode"))
                             or (max_steps is not None and t == max_steps)
                         )
                         if t % every == 0 or last:
-                            writer.add(e.render())
+                            text = f"episode {i + 1}  step {t}  basic return {step['basic']:.1f}"
+                            if addon is not None:
+                                text += f"  add-on return {step['addon']:.2f}"
+                            writer.add(overlay(e.render(), text))
 
                     rollout(
                         policy,

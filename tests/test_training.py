@@ -449,13 +449,16 @@ def test_gail_prior_on_mountaincar(tmp_path, experts):
     result = train_gail(
         "mountaincar",
         expert=experts["mountaincar"],
-        timesteps=1024,
+        timesteps=1500,
         hp={"demo_episodes": 2, "gen_train_timesteps": 1024},
         out=tmp_path / "gail",
         progress=False,
         eval_episodes=0,
     )
-    assert result.metrics["algo"] == "sac" and result.metrics["timesteps"] == 1024
+    # imitation trains whole rounds: 1500 asked is 2 rounds of 1024, and the record says so
+    assert result.metrics["algo"] == "sac" and result.metrics["timesteps"] == 2048
+    config = yaml.safe_load((result.run_dir / "config.yaml").read_text())
+    assert config["timesteps"] == 2048 and config["timesteps_requested"] == 1500
     assert result.metrics["demo_stats"]["transitions"] == 2 * 999
     prior = _check_prior(result.model_path, "mountaincar")
     assert prior.algo == "sac"

@@ -86,8 +86,12 @@ def render(
     fps: Annotated[int | None, typer.Option(help="Frames per second (default: the env's).")] = None,
     every: Annotated[int, typer.Option(help="Keep one frame in K.")] = 1,
     stochastic: Annotated[bool, typer.Option(help="Sample actions.")] = False,
+    addon: Annotated[
+        Path | None,
+        typer.Option(help="Add-on whose return the frames show (default: the task's)."),
+    ] = None,
 ) -> None:
-    """Render episodes headless to a GIF or MP4."""
+    """Render episodes headless to a GIF or MP4, step and returns drawn on every frame."""
     from rqcli.inputs import infer_task
     from rqcli.render import render_episodes
 
@@ -102,6 +106,7 @@ def render(
         fps=fps,
         every=every,
         deterministic=not stochastic,
+        addon=addon if addon is not None else task_obj.default_addon_path,
     )
     console.print(f"wrote {result.path} ({result.frames} frames)")
 

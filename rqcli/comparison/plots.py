@@ -80,7 +80,9 @@ def bars_plot(results: Mapping[str, Any], out: str | os.PathLike) -> Path:
         arrow = " (lower is better)" if col.get("lower_is_better") else ""
         unit = " [%]" if col.get("percent") else ""
         ax.set_title(f"{col['label']}{unit}{arrow}", fontsize=9)
-        ax.set_ylabel("%" if col.get("percent") else col.get("unit", col["label"]), fontsize=8)
+        ax.set_ylabel(
+            "% of episodes" if col.get("percent") else f"{col['label']} per episode", fontsize=8
+        )
         ax.grid(axis="y", alpha=0.3)
     for ax in axes[n:]:
         ax.set_visible(False)

@@ -15,7 +15,7 @@ from typing import Any
 
 from rqcli.comparison.methods import METHOD_LABELS, method_kind
 from rqcli.comparison.stats import aggregate, iqm_section
-from rqcli.comparison.units import Unit
+from rqcli.comparison.units import Unit, read_json
 from rqcli.io_utils import atomic_write_json, atomic_write_text
 
 LOWER_IS_BETTER = frozenset({"abs_x", "n_neg", "violations"})
@@ -257,6 +257,24 @@ def write_tables(results: dict[str, Any], out: Path) -> dict[str, str]:
     return files
 
 
+def _prior_on_curve_episodes(units: Sequence[Unit], done: Mapping[Unit, dict]) -> dict | None:
+    """The prior's mean returns over the first n evaluation episodes, n being the curves'
+    episodes per evaluation (the same seeds), or None when either is unknown."""
+    import yaml
+
+    trained = [u for u in units if u.trained and u in done]
+    prior = [u for u in units if u.method == "prior" and u in done]
+    if not trained or not prior or not (trained[0].dir / "config.yaml").exists():
+        return None
+    n = yaml.safe_load((trained[0].dir / "config.yaml").read_text()).get("eval_curve_episodes")
+    episodes = (read_json(prior[0].dir / "eval.json") or {}).get("episodes") or []
+    if not n or len(episodes) < n:
+        return None
+    first = sorted(episodes, key=lambda e: e["seed"])[:n]
+    out = {k: sum(e[k] for e in first) / n for k in ("basic_return", "addon_return")}
+    return {**out, "episodes": n}
+
+
 def write_plots(
     results: dict[str, Any], units: Sequence[Unit], done: Mapping[Unit, dict], out: Path
 ) -> dict[str, str]:
@@ -286,9 +304,11 @@ def write_plots(
                 "prior": {k: prior_agg[k]["mean"] for k in ("basic_return", "addon_return")}
             }
         n_eval = len(curves[next(iter(curves))][0]) if evaluated else 0
+        same = _prior_on_curve_episodes(units, done) if evaluated else None
+        if same is not None:  # the prior on the very episodes of the curves
+            reference = {f"prior ({same.pop('episodes')} episodes)": same}
         title = (
-            f"{results['task']}: deterministic evaluations during training ({n_eval} points; "
-            "the prior on the report's episodes)"
+            f"{results['task']}: deterministic evaluations during training ({n_eval} points)"
             if evaluated
             else f"{results['task']}: training episodes of each trained method"
         )
