@@ -570,3 +570,35 @@ def test_init_actor_from_the_prior(priors):
             0,
             None,
         )
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")  # a zero add-on is constant, on purpose
+def test_a_zero_addon_gives_back_the_prior(tmp_path):
+    """r_R = 0 with alpha_hat = omega': the residual fixed point is Q_R = 0, i.e. pi_hat = pi.
+    Training moves the customized policy toward the prior: its total-variation distance to the
+    prior over 2000 states falls below its value at initialisation and below 0.01, and the
+    greedy actions agree on >= 99 % of the states."""
+    prior_path = save(soft_dqn_model(alpha=0.5, sharpen=4.0), tmp_path / "prior.zip")
+    zero = tmp_path / "zero.yaml"
+    zero.write_text("task: cartpole\nexpression: 0 * x\n")
+    prior = load_prior(prior_path, get_task("cartpole"))
+    obs = cartpole_obs(2000, seed=1)
+    p_prior = th.exp(prior.log_prob_all(obs))
+
+    def distance(steps: int) -> tuple[float, float]:
+        result = customize(
+            prior_path, zero, task="cartpole", timesteps=steps, out=tmp_path / f"run{steps}",
+            eval_episodes=0, progress=False, omega_prime="prior", alpha_hat=0.5,
+            hp=["policy_kwargs=dict(net_arch=[16, 16])", "learning_starts=100"],
+        )  # fmt: skip
+        model = load_model(result.model_path)
+        with th.no_grad():
+            p_hat = th.softmax(model.action_logits(th.as_tensor(obs, dtype=th.float32)), 1)
+        tv = float((0.5 * (p_hat - p_prior).abs().sum(1)).mean())
+        agree = float((p_hat.argmax(1) == p_prior.argmax(1)).float().mean())
+        return tv, agree
+
+    tv0, _ = distance(50)  # no update yet: the freshly initialised Q_R
+    tv, agree = distance(4000)
+    assert tv < tv0 and tv < 0.01, (tv0, tv)
+    assert agree >= 0.99

@@ -8,8 +8,10 @@ At every decision, from a snapshot of the real env:
     w_k = exp((S_k - max S) / lambda) / sum_j exp((S_j - max S) / lambda)
     u_nominal <- sum_k w_k U^k           (repeated ``iterations`` times)
 
-then execute u_nominal[0] and shift the sequence by one step for the next decision. The
-nominal sequence starts as the prior's mean actions along its own rollout. All K x H steps
+then execute u_nominal[0]. The nominal sequence is the prior's mean actions along its own
+H-step rollout from the current state (the prior is a feedback policy: a shifted open-loop
+plan drifts away from what it would do); the previous decision's plan, shifted by one step, is
+one of the K samples (the warm start). All K x H steps
 come from one batched rollout (:mod:`rqcli.planning.batch_sims`), the add-on and log pi are
 evaluated on them in one call each.
 """
@@ -144,14 +146,19 @@ class ResidualMPPI(Planner):
     def plan(self, obs, state) -> np.ndarray:
         t_start = time.perf_counter()
         stats = SearchStats(searches=1)
-        if self.nominal is None:
-            self.nominal = self._prior_nominal(obs, state)
-            stats.env_steps += self.s.horizon
+        # the samples are centred on the prior's own rollout from this state (a feedback
+        # policy: a shifted open-loop plan drifts away from it); the previous decision's plan,
+        # shifted by one step, is one of the samples (the warm start)
+        previous = self.nominal
+        self.nominal = self._prior_nominal(obs, state)
+        stats.env_steps += self.s.horizon
         k, h = self.s.samples, self.s.horizon
         discounts = self.gamma ** np.arange(h)
-        for _ in range(self.s.iterations):
+        for it in range(self.s.iterations):
             eps = self.rng.normal(0.0, self.s.noise_std, (k, h, self.nominal.shape[-1]))
             eps[0] = 0.0  # the nominal sequence itself is one of the samples
+            if it == 0 and previous is not None and k > 1:
+                eps[1] = self._to_unit(previous) - self._to_unit(self.nominal)
             units = np.clip(self._to_unit(self.nominal)[None] + eps, -1.0, 1.0)
             actions = self._from_unit(units)
             roll = self.sim.rollout(state, obs, actions)
