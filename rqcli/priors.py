@@ -212,6 +212,20 @@ class PriorPolicy:
             a = self._low + 0.5 * (a + 1.0) * (self._high - self._low)
         return _normal_log_density(a, params.loc, params.scale).sum(dim=1)
 
+    def gaussian_log_prob_pre_tanh(self, params: GaussianParams, u: th.Tensor) -> th.Tensor:
+        """(B,) log pi(tanh(u)|s) of a squashed prior, from the pre-tanh action ``u``.
+
+        log pi(a) = log N(u; mu, sigma) - sum log(1 - tanh(u)^2), with
+        log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)): exact where ``atanh(tanh(u))`` is
+        not (``|u|`` beyond ~7, where float32's tanh is 1 and :meth:`gaussian_log_prob` clips).
+        Differentiable w.r.t. ``u``. For a prior that is not squashed: ``gaussian_log_prob``
+        of ``tanh(u)``."""
+        if not params.squashed:
+            return self.gaussian_log_prob(params, th.tanh(u))
+        u = u.float().reshape(params.loc.shape)
+        log_det = 2.0 * (math.log(2.0) - u - th.nn.functional.softplus(-2.0 * u))
+        return (_normal_log_density(u, params.loc, params.scale) - log_det).sum(dim=1)
+
     @th.no_grad()
     def predict(self, obs, deterministic: bool = True):
         """The prior's own action (on normalized observations when it has VecNormalize stats)."""

@@ -371,3 +371,40 @@ def test_log_prob_applies_vecnormalize_statistics_once(tmp_path, kind):
             mean, log_std, _ = model.actor.get_action_dist_params(normalized)
             expected = squashed_gaussian_log_prob(acts, mean, log_std)
     th.testing.assert_close(prior.log_prob(obs, acts), expected, atol=1e-4, rtol=1e-5)
+
+
+def test_squashed_prior_log_prob_from_the_pre_tanh_action():
+    """log pi(tanh(u)) from u equals the atanh route where that is exact, and stays right where
+    float32's tanh rounds to 1 (the atanh route clips the action and returns another density)."""
+    import tempfile
+    from pathlib import Path
+
+    import torch as th
+    from fixtures import sac_model, save
+
+    from rqcli.serialization import load_prior
+    from rqcli.tasks import get_task
+
+    with tempfile.TemporaryDirectory() as d:
+        prior = load_prior(save(sac_model(seed=4), Path(d) / "sac.zip"), get_task("mountaincar"))
+    obs = th.tensor([[-0.5, 0.01], [-0.3, -0.02], [0.2, 0.03]])
+    params = prior.gaussian_params(obs)
+    u = th.tensor([[0.3], [-1.2], [2.0]], requires_grad=True)
+    direct = prior.gaussian_log_prob_pre_tanh(params, u)
+    via_atanh = prior.gaussian_log_prob(params, th.tanh(u))
+    th.testing.assert_close(direct, via_atanh, rtol=1e-4, atol=1e-4)
+    direct.sum().backward()
+    assert th.isfinite(u.grad).all()
+    # far in the tail: tanh(9) == 1 in float32; the exact value is finite and much lower
+    far = th.tensor([[9.0], [9.0], [9.0]])
+    exact = prior.gaussian_log_prob_pre_tanh(params, far)
+    clipped = prior.gaussian_log_prob(params, th.tanh(far))
+    u64 = far.double()
+    want = (
+        -0.5 * ((u64 - params.loc.double()) / params.scale.double()) ** 2
+        - th.log(params.scale.double())
+        - 0.5 * th.log(th.tensor(2 * th.pi, dtype=th.float64))
+        - 2 * (th.log(th.tensor(2.0, dtype=th.float64)) - u64 - th.nn.functional.softplus(-2 * u64))
+    ).sum(1)
+    th.testing.assert_close(exact.double(), want, rtol=1e-5, atol=1e-3)
+    assert (clipped - exact).abs().min() > 1.0  # the clipped route is off by nats there

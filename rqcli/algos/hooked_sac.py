@@ -39,6 +39,9 @@ class HookedSAC(SAC):
         next_q = next_q - ent_coef * next_log_prob.reshape(-1, 1)
         return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q
 
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "pi_pre_tanh"]  # a batch's tensor
+
     def actor_objective(self, observations, actions_pi, log_prob, ent_coef) -> th.Tensor:
         q_pi = th.cat(self.critic(observations, actions_pi), dim=1)
         min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
@@ -61,6 +64,9 @@ class HookedSAC(SAC):
             if self.use_sde:
                 self.actor.reset_noise()
             actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
+            # the pre-tanh sample behind actions_pi (squashed Gaussian actors; None with gSDE),
+            # kept before td_target samples again: actor_objective may evaluate densities there
+            self.pi_pre_tanh = getattr(self.actor.action_dist, "gaussian_actions", None)
             log_prob = log_prob.reshape(-1, 1)
             ent_coef_loss = None
             if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:

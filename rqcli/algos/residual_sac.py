@@ -84,12 +84,21 @@ class ResidualSAC(PriorCarrier, HookedSAC):
             len(replay_data.observations)
         )
 
+    def _prior_log_prob(self, params, actions: th.Tensor, u: th.Tensor | None) -> th.Tensor:
+        """(B, 1) log pi of an action the actor sampled: at its pre-tanh value ``u`` when the
+        actor is a squashed Gaussian (exact near the action bounds, where atanh of the float32
+        tanh is not), else at ``actions``."""
+        if u is not None and u.shape == actions.shape:
+            return self.prior.gaussian_log_prob_pre_tanh(params, u).reshape(-1, 1)
+        return self.prior.gaussian_log_prob(params, actions).reshape(-1, 1)
+
     def td_target(self, replay_data, discounts, ent_coef) -> th.Tensor:
         s_next = replay_data.next_observations
         next_actions, next_log_prob_hat = self.actor.action_log_prob(s_next)
+        u_next = getattr(self.actor.action_dist, "gaussian_actions", None)  # of this sample
+        log_pi = self._prior_log_prob(self._prior_next, next_actions, u_next)
         next_q = th.cat(self.critic_target(s_next, next_actions), dim=1)
         next_q, _ = th.min(next_q, dim=1, keepdim=True)
-        log_pi = self.prior.gaussian_log_prob(self._prior_next, next_actions).reshape(-1, 1)
         # min Q_R_target + omega' log pi(a'|s') - alpha_hat log pi_hat(a'|s')
         next_v = (
             next_q
@@ -99,10 +108,9 @@ class ResidualSAC(PriorCarrier, HookedSAC):
         return replay_data.rewards + (1 - replay_data.dones) * discounts * next_v
 
     def actor_objective(self, observations, actions_pi, log_prob, ent_coef) -> th.Tensor:
+        u = getattr(self, "pi_pre_tanh", None)  # HookedSAC.train keeps it for this batch
+        log_pi = self._prior_log_prob(self._prior_now, actions_pi, u)  # grad w.r.t. the action
         q_pi = th.cat(self.critic(observations, actions_pi), dim=1)
         min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
-        log_pi = self.prior.gaussian_log_prob(self._prior_now, actions_pi).reshape(
-            -1, 1
-        )  # grad w.r.t. a
         # alpha_hat log pi_hat - min Q_R - omega' log pi
         return (ent_coef * log_prob - min_q_pi - self.effective_omega_prime * log_pi).mean()
