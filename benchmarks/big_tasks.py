@@ -237,14 +237,21 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
         + f"success >= the prior's - 2 points ({pct(p_success)}). Curves: {args.curve_episodes} "
         f"deterministic episodes every {args.eval_every} steps.",
         "",
-        "| method | env steps to target | wall time to target | best curve value |",
-        "|---|---|---|---|",
+        "| method | env steps to target (first reached) | wall time | env steps to target, "
+        "held at every later evaluation | best curve value |",
+        "|---|---|---|---|---|",
     ]
     min_success = None if p_success is None else p_success - 0.02
-    hits = {}
+    hits, held = {}, {}
     for m in methods:
         hit = steps_to_target(curves[m], metric, target, higher, min_success) if best > 0 else None
         hits[m] = hit
+        kept = (
+            steps_to_target(curves[m], metric, target, higher, min_success, hold=True)
+            if best > 0
+            else None
+        )
+        held[m] = kept
         vals = [r[metric] for r in curves[m] if r.get(metric) is not None]
         bestv = (max(vals) if higher else min(vals)) if vals else None
         steps = (
@@ -254,13 +261,16 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
         )
         wall_s = "-" if hit is None else "{:.0f} s".format(hit["wall_time_s"])
         best_s = "-" if bestv is None else f"{bestv:.4g}"
-        lines.append(f"| {m} | {steps} | {wall_s} | {best_s} |")
-    if hits.get("residual") and hits.get("full"):
-        lines += [
-            "",
-            f"Residual reached the target in {hits['residual']['timesteps'] / hits['full']['timesteps']:.2f}x "
-            "RL full's env steps (goal: <= 1/3).",
-        ]
+        held_s = "not held" if kept is None else str(int(kept["timesteps"]))
+        lines.append(f"| {m} | {steps} | {wall_s} | {held_s} | {best_s} |")
+    for label, table in (("first reached", hits), ("held", held)):
+        if table.get("residual") and table.get("full"):
+            ratio = table["residual"]["timesteps"] / max(table["full"]["timesteps"], 1)
+            lines += [
+                "",
+                f"Residual / RL full env steps to the target ({label}): {ratio:.2f}x "
+                "(goal: <= 1/3).",
+            ]
     _plot(curves, metric, prior, root, name, args)
     lines += [
         "",

@@ -85,18 +85,27 @@ def steps_to_target(
     target: float,
     higher_is_better: bool,
     min_success: float | None,
+    hold: bool = False,
 ) -> dict[str, Any] | None:
     """The first row whose ``metric`` reaches ``target`` (>= when higher is better, else <=)
-    with ``success >= min_success`` (None: no success condition); None if none does."""
-    for row in rows:
+    with ``success >= min_success`` (None: no success condition); None if none does.
+    ``hold=True``: the first row from which every later row meets both conditions too (a run
+    that touches the target once and falls back does not count until it stays)."""
+
+    def meets(row) -> bool:
         value = row.get(metric)
         if value is None:
-            continue
+            return False
         reached = value >= target if higher_is_better else value <= target
         ok = min_success is None or (
             row.get("success") is not None and row["success"] >= min_success
         )
-        if reached and ok:
+        return reached and ok
+
+    rows = [r for r in rows if r.get(metric) is not None]
+    for i, row in enumerate(rows):
+        if meets(row) and (not hold or all(meets(r) for r in rows[i:])):
+            value = row[metric]
             return {
                 "timesteps": row["timesteps"],
                 "wall_time_s": row.get("wall_time_s"),

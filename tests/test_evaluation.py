@@ -309,3 +309,21 @@ def test_progress_and_table(cartpole, center):
     table = summary_table(result["summary"])
     assert table.row_count == 6  # 4 returns/length + abs_x + mean_x
     assert "success 0.0%" in str(table.title)
+
+
+def test_steps_to_target_first_reached_and_held():
+    from rqcli.eval_curve import steps_to_target
+
+    rows = [
+        {"timesteps": 0, "abs_x": 0.30, "success": 1.0, "wall_time_s": 0.0},
+        {"timesteps": 10, "abs_x": 0.05, "success": 1.0, "wall_time_s": 1.0},  # a fluke
+        {"timesteps": 20, "abs_x": 0.40, "success": 1.0, "wall_time_s": 2.0},
+        {"timesteps": 30, "abs_x": 0.04, "success": 0.5, "wall_time_s": 3.0},  # task lost
+        {"timesteps": 40, "abs_x": 0.06, "success": 1.0, "wall_time_s": 4.0},
+        {"timesteps": 50, "abs_x": 0.05, "success": 1.0, "wall_time_s": 5.0},
+    ]
+    first = steps_to_target(rows, "abs_x", 0.07, higher_is_better=False, min_success=0.98)
+    held = steps_to_target(rows, "abs_x", 0.07, False, 0.98, hold=True)
+    assert first["timesteps"] == 10 and held["timesteps"] == 40
+    assert steps_to_target(rows, "abs_x", 0.01, False, 0.98) is None
+    assert steps_to_target(rows, "abs_x", 0.07, False, None)["timesteps"] == 10

@@ -1,0 +1,87 @@
+"""Ship a trained prior: the run's best evaluated model into ``priors/<task>/<algo>.zip`` with a
+card ``priors/<task>/<algo>.json`` (budget, wall time, periodic evaluations, and a 200-episode
+evaluation on the episodes ``rq eval`` uses).
+
+    .venv/bin/python benchmarks/ship_prior.py RUN_DIR [--episodes 200] [--note TEXT]
+
+The zip is the run's ``best_model.zip`` (the best periodic evaluation) when there is one, else
+its ``model.zip``; it is loaded back through rq's safe path before it is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+from common import ROOT
+
+from rqcli.evaluation import EVAL_SEED, evaluate
+from rqcli.io_utils import atomic_write_json
+from rqcli.serialization import load_model
+from rqcli.tasks import get_task
+
+PRIORS = ROOT.parent / "priors"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--note", default="")
+    args = ap.parse_args()
+    run = args.run
+    config = yaml.safe_load((run / "config.yaml").read_text())
+    task, algo = get_task(config["task"]), config["algo"]
+    source = run / "best_model.zip" if (run / "best_model.zip").exists() else run / "model.zip"
+    model = load_model(source, task)  # the safe path: refuses anything it cannot read as data
+    evals = {}
+    npz = run / "eval" / "evaluations.npz"
+    if npz.exists():
+        with np.load(npz, allow_pickle=False) as d:
+            evals = {
+                str(int(t)): round(float(r.mean()), 2)
+                for t, r in zip(d["timesteps"], d["results"], strict=True)
+            }
+    t0 = time.time()
+    summary = evaluate(model, task, addon=task.default_addon_path, episodes=args.episodes)[
+        "summary"
+    ]
+    metric = task.metrics[0].name
+    out_dir = PRIORS / task.name
+    out_dir.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(source, out_dir / f"{algo}.zip")
+    card = {
+        "task": task.name,
+        "env_id": task.env_id,
+        "algo": algo,
+        "seed": config.get("seed"),
+        "command": (run / "command.txt").read_text().strip()
+        if (run / "command.txt").exists()
+        else None,
+        "planned_steps": config.get("timesteps"),
+        "trained_steps_at_least": max((int(k) for k in evals), default=None),
+        "this_zip": f"{source.name} of the run"
+        + (" (the best periodic evaluation)" if source.name == "best_model.zip" else ""),
+        "periodic_evaluations": evals,
+        "note": args.note,
+        "evaluation": {
+            "episodes": args.episodes,
+            "seeds": f"{EVAL_SEED} + i, deterministic",
+            "success_rate": summary.get("success_rate"),
+            "basic_return": [summary["basic_return"]["mean"], summary["basic_return"]["std"]],
+            "addon_return": [summary["addon_return"]["mean"], summary["addon_return"]["std"]],
+            metric: [summary[metric]["mean"], summary[metric]["std"]],
+            "wall_time_s": round(time.time() - t0, 1),
+        },
+    }
+    atomic_write_json(out_dir / f"{algo}.json", card)
+    print(json.dumps(card["evaluation"], indent=2))
+
+
+if __name__ == "__main__":
+    main()
