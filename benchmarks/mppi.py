@@ -14,8 +14,8 @@ steps per second, and the share of the decision spent outside the simulator.
 
 ``quality``: ``--episodes`` episodes of the prior and of the planner (episode i seeded
 1e6 + i, the evaluation seeds of ``rq eval``), basic / add-on returns, success and the task's
-metrics. Results are appended to ``benchmarks/results/mppi.json`` and rendered to
-``benchmarks/results/mppi.md``.
+metrics. Results are appended to ``benchmarks/results/mppi.json`` (every quality run is kept,
+one per setting tried) and rendered to ``benchmarks/results/mppi.md``.
 """
 
 from __future__ import annotations
@@ -146,7 +146,9 @@ def render(results: list[dict]) -> str:
                 f"## Speed: Hopper-v5, K = {r['samples']}, H = {r['horizon']}, "
                 f"{r['states']} states of a prior episode ({r['machine']})",
                 "",
-                f"Same actions as the loop planner at every state: {r['same_actions_as_loop']}.",
+                f"Same actions as the loop planner at every state: {r['same_actions_as_loop']}. "
+                "For `loop` the simulator time is the whole `env.step` loop (rq's wrappers and "
+                "the add-on included), so its outside share is only the weights and log pi.",
                 "",
                 "| variant | ms / decision | env steps / s | outside the simulator | vs loop |",
                 "|---|---|---|---|---|",
@@ -181,6 +183,10 @@ def render(results: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def rerender() -> None:
+    atomic_write_text(RESULTS / "mppi.md", render(json.loads(OUT_JSON.read_text())))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("what", choices=["speed", "quality"])
@@ -197,7 +203,8 @@ def main() -> None:
     args = ap.parse_args()
     result = speed(args) if args.what == "speed" else quality(args)
     old = json.loads(OUT_JSON.read_text()) if OUT_JSON.exists() else []
-    old = [r for r in old if not (r["kind"] == result["kind"] and r["task"] == result["task"])]
+    # a new speed measurement replaces the old one; quality runs accumulate (one per setting)
+    old = [r for r in old if not (r["kind"] == "speed" == result["kind"])]
     results = [*old, result]
     atomic_write_json(OUT_JSON, results)
     atomic_write_text(RESULTS / "mppi.md", render(results))
