@@ -103,7 +103,8 @@ def test_zero_addon_plan_follows_the_prior_mean(mc_prior, tmp_path):
         # the add-on is zero: the weights only follow log pi, whose mode is the mean action
         assert np.all(np.abs(action - mean.reshape(-1)) < 0.02), (action, mean)
         obs, *_ = real.step(action)
-    assert planner.stats.iterations == 1 and planner.stats.env_steps == 64 * 8
+    # K x H sampled steps plus the prior's own H-step rollout that centres them
+    assert planner.stats.iterations == 1 and planner.stats.env_steps == 64 * 8 + 8
     planner.close()
 
 
