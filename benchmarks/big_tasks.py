@@ -179,17 +179,21 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
     curves = {m: _curve(root / m / "eval_curve.csv") for m in methods}
     p_metric = prior[metric]["mean"]
     sign = 1.0 if higher else -1.0
+    p_success = prior.get("success_rate")
+    floor = None if p_success is None else p_success - 0.02
+    # the best improvement among evaluations that kept the task (a policy that has not learnt
+    # to reach the goal yet scores n_neg = 0: no improvement)
     best = max(
         (
             sign * (r[metric] - p_metric)
             for c in curves.values()
             for r in c
             if r.get(metric) is not None
+            and (floor is None or (r.get("success") is not None and r["success"] >= floor))
         ),
         default=0.0,
     )
     target = p_metric + sign * 0.9 * best
-    p_success = prior.get("success_rate")
     lines = [
         f"# Customizing a strong prior: {args.task}",
         "",
@@ -228,7 +232,8 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
         "",
         "## Steps to target",
         "",
-        f"Target: 90 % of the best {metric} improvement over the prior any method reached in "
+        f"Target: 90 % of the best {metric} improvement over the prior any method reached, "
+        "with the task kept, in "
         + (
             f"its curve ({'+' if higher else '-'}{0.9 * best:.4g} -> {metric} {target:.4g}), with "
             if best > 0
@@ -238,7 +243,7 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
         f"deterministic episodes every {args.eval_every} steps.",
         "",
         "| method | env steps to target (first reached) | wall time | env steps to target, "
-        "held at every later evaluation | best curve value |",
+        "held at every later evaluation | best curve value (task kept) |",
         "|---|---|---|---|---|",
     ]
     min_success = None if p_success is None else p_success - 0.02
@@ -252,7 +257,12 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
             else None
         )
         held[m] = kept
-        vals = [r[metric] for r in curves[m] if r.get(metric) is not None]
+        vals = [
+            r[metric]
+            for r in curves[m]
+            if r.get(metric) is not None
+            and (min_success is None or (r.get("success") or 0.0) >= min_success)
+        ]
         bestv = (max(vals) if higher else min(vals)) if vals else None
         steps = (
             ("not reached" if best > 0 else "no target")
