@@ -573,32 +573,53 @@ def test_init_actor_from_the_prior(priors):
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning")  # a zero add-on is constant, on purpose
-def test_a_zero_addon_gives_back_the_prior(tmp_path):
+@pytest.mark.parametrize(
+    "kind, settings",
+    [
+        ("soft-dqn", {"omega_prime": "prior", "alpha_hat": 0.5}),
+        ("ppo", {"omega_prime": 1.0, "alpha_hat": 1.0}),
+        ("dqn", {"omega_prime": 1.0, "alpha_hat": 1.0, "prior_temperature": 0.5}),
+    ],
+)
+def test_a_zero_addon_gives_back_the_prior(tmp_path, kind, settings):
     """r_R = 0 with alpha_hat = omega': the residual fixed point is Q_R = 0, i.e. pi_hat = pi.
     Training moves the customized policy toward the prior: its total-variation distance to the
     prior over 2000 states falls below its value at initialisation and below 0.01, and the
-    greedy actions agree on >= 99 % of the states."""
-    prior_path = save(soft_dqn_model(alpha=0.5, sharpen=4.0), tmp_path / "prior.zip")
+    greedy actions agree on >= 99 % of the states where the prior prefers an action (p > 0.6;
+    8000 steps). Priors: a soft DQN (its own alpha), a PPO
+    (its categorical policy), a plain DQN read at a Boltzmann temperature."""
+    model = {
+        "soft-dqn": lambda: soft_dqn_model(alpha=0.5, sharpen=4.0),
+        "ppo": lambda: onpolicy_model("ppo", sharpen=60.0),
+        "dqn": lambda: dqn_model(sharpen=4.0),
+    }[kind]()
+    prior_path = save(model, tmp_path / "prior.zip")
     zero = tmp_path / "zero.yaml"
     zero.write_text("task: cartpole\nexpression: 0 * x\n")
-    prior = load_prior(prior_path, get_task("cartpole"))
+    prior = load_prior(
+        prior_path, get_task("cartpole"), temperature=settings.get("prior_temperature")
+    )
     obs = cartpole_obs(2000, seed=1)
     p_prior = th.exp(prior.log_prob_all(obs))
 
     def distance(steps: int) -> tuple[float, float]:
         result = customize(
             prior_path, zero, task="cartpole", timesteps=steps, out=tmp_path / f"run{steps}",
-            eval_episodes=0, progress=False, omega_prime="prior", alpha_hat=0.5,
+            eval_episodes=0, progress=False, **settings,
             hp=["policy_kwargs=dict(net_arch=[16, 16])", "learning_starts=100"],
         )  # fmt: skip
         model = load_model(result.model_path)
         with th.no_grad():
             p_hat = th.softmax(model.action_logits(th.as_tensor(obs, dtype=th.float32)), 1)
         tv = float((0.5 * (p_hat - p_prior).abs().sum(1)).mean())
-        agree = float((p_hat.argmax(1) == p_prior.argmax(1)).float().mean())
+        # greedy agreement where the prior has a preference (its argmax is noise elsewhere)
+        decided = p_prior.max(1).values > 0.6
+        assert decided.sum() >= 500  # the prior has preferences to keep
+        same = p_hat.argmax(1) == p_prior.argmax(1)
+        agree = float(same[decided].float().mean())
         return tv, agree
 
     tv0, _ = distance(50)  # no update yet: the freshly initialised Q_R
-    tv, agree = distance(4000)
+    tv, agree = distance(8000)
     assert tv < tv0 and tv < 0.01, (tv0, tv)
-    assert agree >= 0.99
+    assert agree >= 0.99, agree
