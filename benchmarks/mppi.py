@@ -72,8 +72,7 @@ def speed(args) -> dict:
         total = physics = steps = 0.0
         actions = []
         for state, o in states:
-            planner.reset(0)
-            planner.nominal = np.zeros((args.horizon, 3))  # the same start for every variant
+            planner.reset(0)  # the same seed and no previous plan for every variant
             t0 = time.perf_counter()
             actions.append(planner.plan(o, state))
             total += time.perf_counter() - t0

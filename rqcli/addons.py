@@ -66,6 +66,12 @@ class AddOn:
             raise AddonError(f"add-on {self.path} raised {type(exc).__name__}: {exc}") from None
         return _check_value(value, self.path)
 
+    def columns_value(self, obs, action, next_obs, features: dict) -> Any:
+        """The add-on on many transitions at once, as columns (``obs[0]`` = the first component
+        of every row; features are arrays): read-only copies, no value check. Batched callers
+        compare it with per-row :meth:`__call__` values before trusting it."""
+        return self._fn(frozen(obs), frozen(action), frozen(next_obs), {}, frozen(features))
+
     def describe(self) -> str:
         return self.expression if self.expression else f"{self.path.name}:addon_reward"
 

@@ -69,7 +69,7 @@ def addon_batch(
     if addon.kind == "yaml" and n > 1:
         cols = {k: np.asarray(v, dtype=np.float64) for k, v in features.items()}
         try:
-            value = addon._fn(obs.T, actions.T, next_obs.T, {}, cols)
+            value = addon.columns_value(obs.T, actions.T, next_obs.T, cols)
             value = np.broadcast_to(np.asarray(value, dtype=np.float64), (n,)).copy()
         except Exception:  # noqa: BLE001 - not vectorizable: rows below
             value = None
