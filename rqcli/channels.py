@@ -34,6 +34,7 @@ class RewardChannels(gym.Wrapper, gym.utils.RecordConstructorArgs):
         addon: AddOn | str | None = None,
         channel: str = "basic",
         omega: float = 1.0,
+        addon_offset: float = 0.0,
     ):
         # Task and add-on may be given by name / path, so gymnasium can re-create the wrapper
         # from its spec (the env checker does).
@@ -45,6 +46,7 @@ class RewardChannels(gym.Wrapper, gym.utils.RecordConstructorArgs):
             addon=str(addon.path) if addon else None,
             channel=channel,
             omega=omega,
+            addon_offset=addon_offset,
         )
         gym.Wrapper.__init__(self, env)
         if channel not in CHANNELS:
@@ -54,6 +56,9 @@ class RewardChannels(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if channel in ("addon", "total") and addon is None:
             raise RQError(f"the '{channel}' channel needs an add-on reward (--addon FILE)")
         self.task, self.addon, self.channel, self.omega = task, addon, channel, float(omega)
+        # r_R + c is what the "addon" channel returns for training; info, sums and metrics keep
+        # the add-on itself (docs/method.md, "The termination offset")
+        self.addon_offset = float(addon_offset)
         self._obs: Any = None
         self._reset_episode()
 
@@ -92,7 +97,10 @@ class RewardChannels(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._obs = next_obs
         if terminated or truncated:
             info["rq_episode"] = self.episode_summary(terminated, truncated, features, info)
-        return next_obs, values[self.channel], terminated, truncated, info
+        reward = values[self.channel]
+        if self.channel == "addon":
+            reward += self.addon_offset
+        return next_obs, reward, terminated, truncated, info
 
     def episode_summary(
         self, terminated: bool, truncated: bool, features: dict, info: dict
@@ -125,10 +133,11 @@ def make_env(
     omega: float = 1.0,
     render_mode: str | None = None,
     monitor: bool = True,
+    addon_offset: float = 0.0,
 ) -> gym.Env:
     """task env -> RewardChannels -> Monitor (so Monitor records the returned channel)."""
     env = task.make(render_mode=render_mode)
-    env = RewardChannels(env, task, addon, channel=channel, omega=omega)
+    env = RewardChannels(env, task, addon, channel=channel, omega=omega, addon_offset=addon_offset)
     if monitor:
         from stable_baselines3.common.monitor import Monitor
 
@@ -144,13 +153,14 @@ def make_vec_env(
     seed: int | None = None,
     omega: float = 1.0,
     subprocess: bool = False,
+    addon_offset: float = 0.0,
 ):
     """An SB3 VecEnv of ``n_envs`` channel-wrapped, monitored envs (seeded seed, seed+1, ...)."""
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     def factory(i: int):
         def _init():
-            env = make_env(task, addon, channel=channel, omega=omega)
+            env = make_env(task, addon, channel=channel, omega=omega, addon_offset=addon_offset)
             if seed is not None:
                 env.action_space.seed(seed + i)
             return env

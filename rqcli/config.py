@@ -179,6 +179,8 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "gae_lambda": (0.0, 1.0, False),
     "vf_coef": (0.0, 1e6, False),
     "noise_std": (0.0, 1e3, False),
+    "critic_warmup_steps": (0, 1e12, True),
+    "warmstart_steps": (0, 1e12, True),
 }
 _POSITIVE = {"learning_rate", "gamma", "tau", "alpha", "max_grad_norm", "clip_range", "n_timesteps"}
 

@@ -31,7 +31,7 @@ from rqcli.config import (
 from rqcli.errors import RQError
 from rqcli.eval_curve import CURVE_FILE, EvalCurve
 from rqcli.inputs import infer_task, run_config
-from rqcli.omega import parse_alpha_hat, resolve_omega_prime, warn_scale
+from rqcli.omega import parse_alpha_hat, resolve_addon_offset, resolve_omega_prime, warn_scale
 from rqcli.priors import PriorPolicy
 from rqcli.run_dirs import check_out_dir
 from rqcli.runs import claim_run_dir, write_metrics, write_run_files
@@ -66,7 +66,8 @@ class CustomizeSettings:
         ``kl-reward``, ``likelihood-reward``) or ``full`` (RL from scratch on ``omega r + r_R``)
     :param omega_prime: weight of the prior's log pi: a number, ``auto`` or ``prior``
         (:func:`rqcli.omega.resolve_omega_prime`); None: ``residual.yml`` (appendix Table 4)
-    :param alpha_hat: temperature of the customized policy (a number; ``auto`` for residual SAC)
+    :param alpha_hat: temperature of the customized policy: a number, ``omega`` (alpha_hat =
+        omega', for which a zero add-on returns the prior) or ``auto`` (residual SAC)
     :param timesteps: env steps to train (None: the prior run's budget, else the task's)
     :param seed: random seed of the run (envs, networks, exploration)
     :param hp: hyperparameter overrides (``["key=value", ...]`` or a dict)
@@ -200,6 +201,11 @@ def customize(
     if on_scale is not None:
         on_scale(scale)
     hp_all["omega_prime"] = scale.omega_prime
+    # residual: r_R + c with c chosen by how the task's episodes end (auto); others: as given
+    offset_spec = hp_all.get("addon_offset", "auto" if method == "residual" else 0.0)
+    hp_all["addon_offset"] = resolve_addon_offset(offset_spec, task, scale)
+    if hp_all.get("alpha_hat") == "omega":
+        hp_all["alpha_hat"] = scale.omega_prime  # tied: a zero add-on is then the prior exactly
     if algo == "residual-sac" and a_hat == "auto" and scale.prior_entropy is not None:
         # a learned alpha_hat starts at omega' (ResidualSAC) and aims at the prior's own
         # entropy, not SB3's -|A| (which is unrelated to the prior)
@@ -329,9 +335,18 @@ def build_model(
         seed=seed,
         omega=omega,
         subprocess=task.family == "highway",
+        addon_offset=float(hp.get("addon_offset", 0.0)),
     )
     action_dim = env.action_space.shape[0] if isinstance(env.action_space, gym.spaces.Box) else None
-    special = {"omega_prime", "alpha_hat", "warmstart_steps", "warmstart_scale", "init_actor"}
+    special = {
+        "omega_prime",
+        "alpha_hat",
+        "warmstart_steps",
+        "warmstart_scale",
+        "init_actor",
+        "addon_offset",
+        "critic_warmup_steps",
+    }
     kwargs = algo_kwargs({k: v for k, v in hp.items() if k not in special}, action_dim)
     kwargs.update(
         seed=seed, device=device, tensorboard_log=str(run_dir / "tb") if run_dir else None
@@ -344,6 +359,10 @@ def build_model(
         # SB3's own checks of its arguments (an unknown keyword, a value it rejects)
         raise RQError(f"bad hyperparameter for {algo}: {exc}; check --hp / --config") from None
     model.rq_schedules = schedule_specs(hp)  # rebuilt from text on load (zips are never unpickled)
+    if hp.get("critic_warmup_steps"):
+        if not hasattr(model, "critic_warmup_steps"):
+            raise RQError("critic_warmup_steps applies to SAC-based methods only")
+        model.critic_warmup_steps = int(hp["critic_warmup_steps"])
     if hp.get("init_actor") == "prior":
         _init_actor_from_prior(model, prior, algo)
     elif hp.get("init_actor") not in (None, "fresh"):
@@ -360,9 +379,11 @@ def _init_actor_from_prior(model, prior: PriorPolicy, algo: str) -> None:
     try:
         model.actor.load_state_dict(actor.state_dict())
     except RuntimeError as exc:
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        detail = lines[1] if len(lines) > 1 else lines[0]
         raise RQError(
-            f"init_actor=prior: the prior's actor has another shape ({str(exc).splitlines()[0]}); "
-            "give the prior's net_arch with --hp policy_kwargs=..."
+            f"init_actor=prior: the prior's actor has another shape ({detail[:160]}); "
+            "give the prior's net_arch (and use_sde) with --hp policy_kwargs=... --hp use_sde=..."
         ) from None
 
 

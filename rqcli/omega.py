@@ -56,6 +56,8 @@ class PriorScale:
     states: int
     auto: bool
     prior_entropy: float | None = None  # E_s[H(pi(.|s))] on the same states (continuous priors)
+    addon_min: float | None = None  # the add-on's extremes on the same (perturbed) steps
+    addon_max: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -67,6 +69,8 @@ class PriorScale:
             "states": self.states,
             "auto": self.auto,
             "prior_entropy": self.prior_entropy,
+            "addon_min": self.addon_min,
+            "addon_max": self.addon_max,
             "auto_ratio": AUTO_RATIO,
             "warn_ratio": WARN_RATIO,
             "weak_ratio": WEAK_RATIO,
@@ -129,7 +133,44 @@ def measure_prior_scale(
         states=len(states),
         auto=auto,
         prior_entropy=None if prior.discrete else prior_entropy(prior, batch, rng),
+        addon_min=float(np.min(addons)),
+        addon_max=float(np.max(addons)),
     )
+
+
+def termination_offset(task: Task, scale: PriorScale) -> float:
+    """The constant c added to r_R for training so that ending an episode never pays where the
+    prior avoids ending it, and never costs where the prior seeks it (docs/method.md, "The
+    termination offset"):
+
+    - failure-terminated tasks (CartPole, Hopper): ``c = max(0, -min r_R)``, so r_R + c >= 0 on
+      the measured steps and falling forfeits reward instead of escaping a penalty;
+    - goal-terminated tasks (Mountain Car, parking): ``c = min(0, -max r_R)``, so r_R + c <= 0
+      and reaching the goal still ends a cost.
+
+    min/max are taken over the prior-scale rollouts (prior actions mixed with 30 % uniform
+    ones). An add-on that already has the right sign gets c = 0.
+    """
+    lo = scale.addon_min if scale.addon_min is not None else 0.0
+    hi = scale.addon_max if scale.addon_max is not None else 0.0
+    if task.terminates_at == "goal":
+        return float(min(0.0, -hi))
+    return float(max(0.0, -lo))
+
+
+def resolve_addon_offset(value: Any, task: Task, scale: PriorScale) -> float:
+    """``addon_offset`` as given (``auto`` or a finite number) -> the number added to r_R."""
+    if value in (None, "none"):
+        return 0.0
+    if value == "auto":
+        return termination_offset(task, scale)
+    try:
+        c = float(value)
+    except (TypeError, ValueError):
+        raise RQError(f"addon_offset must be 'auto' or a number, got {value!r}") from None
+    if not math.isfinite(c) or abs(c) > MAX_WEIGHT:
+        raise RQError(f"addon_offset must be 'auto' or a number in [-1e6, 1e6], got {value!r}")
+    return c
 
 
 def prior_entropy(
@@ -176,7 +217,10 @@ MAX_WEIGHT = 1e6
 
 
 def parse_alpha_hat(value: Any, discrete: bool) -> float | str:
-    """alpha_hat as given (a number > 0, or ``auto`` for residual SAC) -> float | "auto"."""
+    """alpha_hat as given (a number > 0, ``auto`` for residual SAC, or ``omega``: alpha_hat =
+    omega', the pairing for which a zero add-on returns the prior) -> float | "auto" | "omega"."""
+    if value == "omega":
+        return "omega"
     if value == "auto":
         if discrete:
             raise RQError(
@@ -186,7 +230,9 @@ def parse_alpha_hat(value: Any, discrete: bool) -> float | str:
     try:
         a = float(value)
     except (TypeError, ValueError):
-        raise RQError(f"--alpha-hat must be a positive number or 'auto', got {value!r}") from None
+        raise RQError(
+            f"--alpha-hat must be a positive number, 'auto' or 'omega', got {value!r}"
+        ) from None
     if not math.isfinite(a) or not 0 < a <= MAX_WEIGHT:
         raise RQError(
             f"--alpha-hat must be a number in (0, {MAX_WEIGHT:g}] or 'auto', got {value!r}"

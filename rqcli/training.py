@@ -364,8 +364,10 @@ def resume(
         total = int(config["timesteps"]) + int(extra_timesteps or 0)
         if extra_timesteps:
             update_config(run_dir, {**config, "timesteps": total}, command)
-        n_envs = int((config.get("hyperparams") or {}).get("n_envs", 1))
+        hyperparams = config.get("hyperparams") or {}
+        n_envs = int(hyperparams.get("n_envs", 1))
         channel = config.get("channel", "basic")
+        # the same reward as before the interruption: omega r + r_R (full), r_R + c (residual)
         env = make_vec_env(
             task,
             addon_obj,
@@ -373,6 +375,8 @@ def resume(
             n_envs=n_envs,
             seed=int(config["seed"]),
             subprocess=task.family == "highway",
+            omega=float(config.get("omega") or 1.0),
+            addon_offset=float(hyperparams.get("addon_offset") or 0.0),
         )
         from rqcli.serialization import load_model
 

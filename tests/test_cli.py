@@ -153,7 +153,7 @@ def test_plan_render_trajectories(demo_dir, tmp_path):
         ),
         (
             ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--alpha-hat", "x"],
-            "--alpha-hat must be a number or 'auto'",
+            "--alpha-hat must be a number or 'auto' or 'omega'",
         ),
         (["train-prior", "--task", "nosuch"], "unknown task"),
         (["demo", "--task", "Pendulum-v1"], "no default add-on"),

@@ -18,6 +18,7 @@ from fixtures import (
     onpolicy_model,
     sac_model,
     save,
+    scale_layer,
     soft_dqn_model,
     td3_model,
 )
@@ -133,17 +134,20 @@ def test_customize_soft_dqn_cartpole_prior(tmp_path, priors):
     # the residual learned from the add-on channel: the training curve records add-on returns
     curve = (result.run_dir / "learning_curve.csv").read_text().splitlines()
     assert len(curve) > 1 and "addon_return" in curve[0]
-    # the residual learned from the add-on channel: every stored reward is r_R = -|x'|/2.4 of
-    # the transition's next state (not the basic reward, which is positive near x = 0)
-    _assert_buffer_holds_addon(result.run_dir / "checkpoints" / "replay_buffer.npz", 200)
+    # the residual learned from the add-on channel: every stored reward is r_R + c, r_R =
+    # -|x'|/2.4 of the transition's next state (not the basic reward, which is positive near
+    # x = 0), c the termination offset (CartPole ends on failure: c = -min r_R > 0)
+    offset = cfg["hyperparams"]["addon_offset"]
+    assert offset == pytest.approx(-cfg["prior_scale"]["addon_min"]) and offset > 0
+    _assert_buffer_holds_addon(result.run_dir / "checkpoints" / "replay_buffer.npz", 200, offset)
 
 
-def _assert_buffer_holds_addon(path, n):
+def _assert_buffer_holds_addon(path, n, offset=0.0):
     with np.load(path, allow_pickle=False) as buffer:  # rq's own checkpoint of this test run
         rewards = buffer["rewards"][:n, 0]
         next_x = buffer["next_observations"][:n, 0, 0].astype(np.float64)
         pos = int(buffer["_meta"][0])
-    addon = -np.abs(next_x) / 2.4
+    addon = -np.abs(next_x) / 2.4 + offset
     assert pos == n and np.ptp(rewards) > 0
     np.testing.assert_allclose(rewards, addon, rtol=1e-6, atol=1e-7)
 
@@ -245,7 +249,8 @@ def test_customized_run_resumes_with_its_prior(tmp_path, priors):
     assert model.num_timesteps == 300 and type(model).__name__ == "ResidualSoftDQN"
     assert model.prior_hash == file_hash(priors["soft"]) and model.omega_prime == 1.0
     # it kept training on the add-on channel (the checkpoint after the resumed 100 steps)
-    _assert_buffer_holds_addon(out / "checkpoints" / "replay_buffer.npz", 300)
+    offset = _config(out)["hyperparams"]["addon_offset"]
+    _assert_buffer_holds_addon(out / "checkpoints" / "replay_buffer.npz", 300, offset)
 
 
 # ---- prior-scale measurement ------------------------------------------------------------------------
@@ -623,3 +628,169 @@ def test_a_zero_addon_gives_back_the_prior(tmp_path, kind, settings):
     tv, agree = distance(8000)
     assert tv < tv0 and tv < 0.01, (tv0, tv)
     assert agree >= 0.99, agree
+
+
+def test_termination_offset_follows_how_episodes_end(priors):
+    """Failure-terminated CartPole: r_R + c >= 0 on the measured steps; goal-terminated Mountain
+    Car with a never-positive add-on: c = 0; an add-on of the right sign is left alone."""
+    from rqcli.omega import resolve_addon_offset, termination_offset
+
+    prior = load_prior(priors["soft_bare"], CARTPOLE, algo="dqn", temperature=1.0)
+    scale = measure_prior_scale(
+        prior, CARTPOLE, load_addon(CART_ADDON, CARTPOLE), 1.0, 1.0, steps=300, seed=0
+    )
+    assert scale.addon_min < 0 <= -scale.addon_max  # -|x|/2.4: never positive
+    c = termination_offset(CARTPOLE, scale)
+    assert c == pytest.approx(-scale.addon_min) and c > 0
+    assert scale.as_dict()["addon_min"] == scale.addon_min
+    assert resolve_addon_offset("auto", CARTPOLE, scale) == c
+    assert resolve_addon_offset(0.25, CARTPOLE, scale) == 0.25
+    with pytest.raises(RQError, match="addon_offset must be 'auto' or a number"):
+        resolve_addon_offset("nan", CARTPOLE, scale)
+    mc = measure_prior_scale(
+        load_prior(priors["sac"], MOUNTAINCAR),
+        MOUNTAINCAR,
+        load_addon(MC_ADDON, MOUNTAINCAR),
+        0.1,
+        0.1,
+        steps=200,
+        seed=0,
+    )
+    assert MOUNTAINCAR.terminates_at == "goal" and termination_offset(MOUNTAINCAR, mc) == 0.0
+    # a positive add-on on a failure-terminated task already pays for staying alive
+    positive = type(scale)(**{**scale.__dict__, "addon_min": 0.7, "addon_max": 1.4})
+    assert termination_offset(CARTPOLE, positive) == 0.0
+    # a positive add-on on a goal-terminated task would pay for not finishing: c = -max
+    assert termination_offset(MOUNTAINCAR, positive) == pytest.approx(-1.4)
+
+
+def test_the_addon_channel_trains_on_the_offset_reward_and_reports_the_addon():
+    from rqcli.channels import make_env
+
+    addon = load_addon(CART_ADDON, CARTPOLE)
+    env = make_env(CARTPOLE, addon, channel="addon", monitor=False, addon_offset=0.5)
+    env.reset(seed=3)
+    total_raw, total_reward = 0.0, 0.0
+    for _ in range(500):
+        _, reward, term, trunc, info = env.step(env.action_space.sample())
+        assert reward == pytest.approx(info["rq"]["addon"] + 0.5)
+        total_raw += info["rq"]["addon"]
+        total_reward += reward
+        if term or trunc:
+            break
+    assert info["rq_episode"]["addon_return"] == pytest.approx(total_raw)
+    assert total_reward == pytest.approx(total_raw + 0.5 * info["rq_episode"]["length"])
+
+
+def test_customize_records_the_offset_and_ties_alpha_hat(tmp_path, priors):
+    result = customize(
+        priors["soft"],
+        CART_ADDON,
+        omega_prime=0.3,
+        alpha_hat="omega",
+        timesteps=60,
+        out=tmp_path / "run",
+        eval_episodes=0,
+        progress=False,
+        hp=DQN_HP,
+    )
+    hp = _config(result.run_dir)["hyperparams"]
+    scale = _config(result.run_dir)["prior_scale"]
+    assert hp["alpha_hat"] == pytest.approx(0.3) and hp["omega_prime"] == pytest.approx(0.3)
+    assert hp["addon_offset"] == pytest.approx(-scale["addon_min"]) and hp["addon_offset"] > 0
+    model = load_model(result.model_path, CARTPOLE)
+    assert model.alpha_hat == pytest.approx(0.3)
+    # a baseline trains on r_R as it is unless told otherwise
+    greedy = customize(
+        priors["soft"],
+        CART_ADDON,
+        method="greedy",
+        timesteps=60,
+        out=tmp_path / "greedy",
+        eval_episodes=0,
+        progress=False,
+        hp=DQN_HP,
+    )
+    assert _config(greedy.run_dir)["hyperparams"]["addon_offset"] == 0.0
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")  # a zero add-on is constant, on purpose
+def test_a_zero_addon_gives_back_a_sac_prior(tmp_path):
+    """Residual SAC, r_R = 0, alpha_hat = omega', pi_hat started from the prior's actor
+    (``init_actor=prior``): the fixed point is Q_R = 0, pi_hat = pi, and 3000 steps of training
+    leave it there: on 2000 states the mean actions stay within 0.05 of the prior's (in [-1, 1]
+    action units) and the log-std within 0.1, while an add-on that pays for pushing right moves
+    the mean actions by more than that."""
+    model = sac_model()
+    with th.no_grad():
+        model.actor.log_std.weight.zero_()
+        model.actor.log_std.bias.fill_(-1.5)  # std 0.22: a trained-like, narrow prior
+        scale_layer(model.actor.mu, 2.0)
+    prior_path = save(model, tmp_path / "prior.zip")
+    obs = th.as_tensor(mountaincar_obs(2000, seed=2))
+    with th.no_grad():
+        mean0, log_std0, _ = model.actor.get_action_dist_params(obs)
+    hp = {
+        "policy_kwargs": "dict(net_arch=[16, 16])",
+        "init_actor": "prior",
+        "use_sde": False,  # as the prior (Mountain Car's sac.yml entry uses gSDE)
+        "learning_starts": 200,
+        "batch_size": 64,
+        "train_freq": 1,
+        "gradient_steps": 1,
+    }
+
+    def moved(expression: str, name: str) -> tuple[float, float]:
+        addon = tmp_path / f"{name}.yaml"
+        addon.write_text(f"task: mountaincar\nexpression: {expression}\n")
+        result = customize(
+            prior_path, addon, task="mountaincar", timesteps=3000, out=tmp_path / name,
+            omega_prime=0.1, alpha_hat="omega", eval_episodes=0, progress=False, hp=hp,
+        )  # fmt: skip
+        custom = load_model(result.model_path)
+        with th.no_grad():
+            mean, log_std, _ = custom.actor.get_action_dist_params(obs)
+        d_mean = float((th.tanh(mean) - th.tanh(mean0)).abs().mean())
+        return d_mean, float((log_std - log_std0).abs().mean())
+
+    d_mean, d_std = moved("0 * force", "zero")
+    assert d_mean < 0.05 and d_std < 0.1, (d_mean, d_std)
+    pushed, _ = moved("1.0 * force", "right")
+    assert pushed > 0.05 and pushed > 3 * d_mean, (pushed, d_mean)
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")  # an untrained prior: no preference to weigh
+def test_critic_warmup_holds_the_actor_while_the_critics_learn(tmp_path):
+    """``--hp critic_warmup_steps=N``: until N env steps only the critics learn (the actor and a
+    learned alpha_hat keep their values), afterwards the actor learns too; kept in the zip."""
+    prior_path = save(sac_model(), tmp_path / "prior.zip")
+    hp = {
+        "policy_kwargs": "dict(net_arch=[16, 16])",
+        "use_sde": False,
+        "init_actor": "prior",
+        "learning_starts": 50,
+        "batch_size": 32,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "critic_warmup_steps": 400,
+    }
+    prior = load_model(prior_path, MOUNTAINCAR)
+    actor0 = {k: v.clone() for k, v in prior.actor.state_dict().items()}
+
+    def run(steps):
+        result = customize(
+            prior_path, MC_ADDON, task="mountaincar", timesteps=steps,
+            out=tmp_path / f"run{steps}", omega_prime=0.1, alpha_hat="auto",
+            eval_episodes=0, progress=False, hp=hp,
+        )  # fmt: skip
+        return load_model(result.model_path, MOUNTAINCAR)
+
+    held = run(300)
+    assert held.critic_warmup_steps == 400
+    for k, v in held.actor.state_dict().items():
+        assert th.equal(v, actor0[k]), k
+    assert float(th.exp(held.log_ent_coef.detach())) == pytest.approx(0.1, rel=1e-5)
+    moved = run(600)
+    diff = sum(float((v - actor0[k]).abs().sum()) for k, v in moved.actor.state_dict().items())
+    assert diff > 0
+    assert float(th.exp(moved.log_ent_coef.detach())) != pytest.approx(0.1, rel=1e-5)

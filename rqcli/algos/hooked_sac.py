@@ -30,7 +30,15 @@ class HookedSAC(SAC):
     :param env: the environment to learn from
     :param kwargs: every other argument of :class:`~stable_baselines3.SAC` (``ent_coef``,
         learning rate, buffer, ``tau``, ``use_sde``, ...), passed through unchanged
+
+    ``critic_warmup_steps`` (an attribute, default 0; ``--hp critic_warmup_steps=N`` in
+    ``rq customize``): until ``num_timesteps`` reaches it only the critics learn, so the actor
+    (and a learned entropy coefficient) keep their initial values while the critics evaluate
+    that policy: with ``init_actor=prior`` the first policy-improvement steps then follow a
+    fitted Q_R instead of a random one.
     """
+
+    critic_warmup_steps: int = 0
 
     def td_target(self, replay_data, discounts, ent_coef) -> th.Tensor:
         next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
@@ -69,12 +77,19 @@ class HookedSAC(SAC):
             self.pi_pre_tanh = getattr(self.actor.action_dist, "gaussian_actions", None)
             log_prob = log_prob.reshape(-1, 1)
             ent_coef_loss = None
-            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+            actor_learns = self.num_timesteps >= self.critic_warmup_steps
+            if (
+                actor_learns
+                and self.ent_coef_optimizer is not None
+                and self.log_ent_coef is not None
+            ):
                 ent_coef = th.exp(self.log_ent_coef.detach())
                 ent_coef_loss = -(
                     self.log_ent_coef * (log_prob + self.target_entropy).detach()
                 ).mean()
                 ent_coef_losses.append(ent_coef_loss.item())
+            elif self.log_ent_coef is not None and self.ent_coef_optimizer is not None:
+                ent_coef = th.exp(self.log_ent_coef.detach())  # learned, held during the warm-up
             else:
                 ent_coef = self.ent_coef_tensor
             ent_coefs.append(ent_coef.item())
@@ -92,13 +107,14 @@ class HookedSAC(SAC):
             critic_loss.backward()
             self.critic.optimizer.step()
 
-            actor_loss = self.actor_objective(
-                replay_data.observations, actions_pi, log_prob, ent_coef
-            )
-            actor_losses.append(actor_loss.item())
-            self.actor.optimizer.zero_grad()
-            actor_loss.backward()
-            self.actor.optimizer.step()
+            if actor_learns:
+                actor_loss = self.actor_objective(
+                    replay_data.observations, actions_pi, log_prob, ent_coef
+                )
+                actor_losses.append(actor_loss.item())
+                self.actor.optimizer.zero_grad()
+                actor_loss.backward()
+                self.actor.optimizer.step()
 
             if gradient_step % self.target_update_interval == 0:
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
@@ -106,7 +122,8 @@ class HookedSAC(SAC):
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/ent_coef", np.mean(ent_coefs))
-        self.logger.record("train/actor_loss", np.mean(actor_losses))
+        if actor_losses:
+            self.logger.record("train/actor_loss", np.mean(actor_losses))
         self.logger.record("train/critic_loss", np.mean(critic_losses))
         if ent_coef_losses:
             self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))

@@ -189,7 +189,11 @@ def customize(
         ),
     ] = None,
     alpha_hat: Annotated[
-        str | None, typer.Option(help="Temperature of the customized policy ('auto' for SAC).")
+        str | None,
+        typer.Option(
+            help="Temperature of the customized policy: a number, 'omega' (= omega'; a zero "
+            "add-on then gives back the prior) or 'auto' (SAC)."
+        ),
     ] = None,
     timesteps: Annotated[
         int | None, typer.Option(help="Env steps (default: the prior's budget).")
@@ -253,7 +257,7 @@ def customize(
         addon,
         task=task,
         omega_prime=number_or_word(omega_prime, "--omega-prime", ("auto", "prior")),
-        alpha_hat=number_or_word(alpha_hat, "--alpha-hat"),
+        alpha_hat=number_or_word(alpha_hat, "--alpha-hat", ("auto", "omega")),
         timesteps=timesteps,
         seed=seed,
         out=out,
