@@ -365,6 +365,7 @@ def build_model(
         model.critic_warmup_steps = int(hp["critic_warmup_steps"])
     if hp.get("init_actor") == "prior":
         _init_actor_from_prior(model, prior, algo)
+        model.actor_collects_from_start = True  # no uniform warm-up actions: the prior acts
     elif hp.get("init_actor") not in (None, "fresh"):
         raise RQError(f"init_actor must be 'fresh' or 'prior', got {hp['init_actor']!r}")
     return model

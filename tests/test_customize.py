@@ -762,8 +762,13 @@ def test_a_zero_addon_gives_back_a_sac_prior(tmp_path):
 @pytest.mark.filterwarnings("ignore::UserWarning")  # an untrained prior: no preference to weigh
 def test_critic_warmup_holds_the_actor_while_the_critics_learn(tmp_path):
     """``--hp critic_warmup_steps=N``: until N env steps only the critics learn (the actor and a
-    learned alpha_hat keep their values), afterwards the actor learns too; kept in the zip."""
-    prior_path = save(sac_model(), tmp_path / "prior.zip")
+    learned alpha_hat keep their values), afterwards the actor learns too; kept in the zip.
+    With ``init_actor=prior`` the prior's actor collects the ``learning_starts`` steps."""
+    narrow = sac_model()
+    with th.no_grad():
+        narrow.actor.log_std.weight.zero_()
+        narrow.actor.log_std.bias.fill_(-2.0)  # std 0.14
+    prior_path = save(narrow, tmp_path / "prior.zip")
     hp = {
         "policy_kwargs": "dict(net_arch=[16, 16])",
         "use_sde": False,
@@ -781,12 +786,21 @@ def test_critic_warmup_holds_the_actor_while_the_critics_learn(tmp_path):
         result = customize(
             prior_path, MC_ADDON, task="mountaincar", timesteps=steps,
             out=tmp_path / f"run{steps}", omega_prime=0.1, alpha_hat="auto",
-            eval_episodes=0, progress=False, hp=hp,
+            eval_episodes=0, progress=False, hp=hp, checkpoint_every=steps,
         )  # fmt: skip
         return load_model(result.model_path, MOUNTAINCAR)
 
     held = run(300)
-    assert held.critic_warmup_steps == 400
+    assert held.critic_warmup_steps == 400 and held.actor_collects_from_start
+    # the learning_starts steps were collected by the prior's actor, not uniformly at random
+    with np.load(tmp_path / "run300" / "checkpoints" / "replay_buffer.npz") as buffer:
+        obs = th.as_tensor(buffer["observations"][:50, 0])
+        acts = buffer["actions"][:50, 0]
+    with th.no_grad():
+        mean = th.tanh(prior.actor.get_action_dist_params(obs)[0]).numpy()
+    spread = float(np.abs(acts - mean).mean())
+    uniform = float(np.abs(np.random.default_rng(0).uniform(-1, 1, acts.shape) - mean).mean())
+    assert spread < 0.5 * uniform, (spread, uniform)
     for k, v in held.actor.state_dict().items():
         assert th.equal(v, actor0[k]), k
     assert float(th.exp(held.log_ent_coef.detach())) == pytest.approx(0.1, rel=1e-5)

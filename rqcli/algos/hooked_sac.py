@@ -35,10 +35,20 @@ class HookedSAC(SAC):
     ``rq customize``): until ``num_timesteps`` reaches it only the critics learn, so the actor
     (and a learned entropy coefficient) keep their initial values while the critics evaluate
     that policy: with ``init_actor=prior`` the first policy-improvement steps then follow a
-    fitted Q_R instead of a random one.
+    fitted Q_R instead of a random one. ``actor_collects_from_start`` (set by
+    ``init_actor=prior``): the ``learning_starts`` steps are collected by the actor instead of
+    SB3's uniform actions, so the first buffer holds the prior's behaviour.
     """
 
     critic_warmup_steps: int = 0
+    # True when the actor starts as the prior's (init_actor=prior): the steps before
+    # learning_starts are then collected by that actor, not by SB3's uniform warm-up actions
+    actor_collects_from_start: bool = False
+
+    def _sample_action(self, learning_starts, action_noise=None, n_envs=1):
+        if self.actor_collects_from_start:
+            learning_starts = 0  # only where the actions come from; training still waits
+        return super()._sample_action(learning_starts, action_noise, n_envs)
 
     def td_target(self, replay_data, discounts, ent_coef) -> th.Tensor:
         next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
