@@ -184,10 +184,13 @@ def customize(
     hp_all = {k: v for k, v in base.items() if k not in _DROP_FROM_PRIOR}
     hp_all["n_timesteps"] = base.get("n_timesteps", 1e5)
     hp_all.update(resolve_hyperparams("residual", task.name))
-    hp_all.update(resolve_hyperparams("__none__", task.name, s.config_file, s.hp))
+    given = resolve_hyperparams("__none__", task.name, s.config_file, s.hp)
+    hp_all.update(given)
     for key in ("omega_prime", "alpha_hat", "warmstart_steps", "warmstart_scale"):
         if getattr(s, key) is not None:
-            hp_all[key] = getattr(s, key)
+            hp_all[key] = given[key] = getattr(s, key)
+    knob = default_knob(method, prior_obj, given)
+    hp_all.update(knob)
     a_hat = parse_alpha_hat(hp_all.get("alpha_hat", 1.0), discrete)
     # the checks that need no rollouts come before the prior-scale measurement prints anything
     check_method_hp(algo, hp_all)
@@ -240,6 +243,9 @@ def customize(
         else f"{family}.yml[{task.name}]",
         "hyperparams": yaml_safe(hp_all),
         "prior_scale": scale.as_dict(),
+        "knob": "no-temperature prior: omega' auto (tied ratio), alpha_hat = omega'"
+        if knob
+        else "residual.yml / as given",
         "checkpoint_every": s.checkpoint_every,
         "eval_every": eval_every,
         "eval_curve_episodes": s.eval_curve_episodes if eval_every else None,
@@ -297,6 +303,18 @@ def customize(
             warnings.warn(line, TaskLossWarning, stacklevel=2)
     write_metrics(run_dir, result.metrics)
     return result
+
+
+def default_knob(method: str, prior: PriorPolicy, given: dict) -> dict:
+    """The trade-off knob where the user set neither omega' nor alpha_hat (docs/method.md, "The
+    trade-off knob"): a discrete prior without an entropy temperature (PPO, A2C, DQN, BC/GAIL
+    generators other than soft DQN) gets ``omega' = auto`` at the tied ratio and
+    ``alpha_hat = omega'``; soft priors keep residual.yml (appendix Table 4: omega' = alpha)."""
+    if method != "residual" or not prior.discrete or prior.entropy_temperature() is not None:
+        return {}
+    if "omega_prime" in given or "alpha_hat" in given:
+        return {}
+    return {"omega_prime": "auto", "alpha_hat": "omega"}
 
 
 def check_method_hp(algo: str, hp: dict) -> None:

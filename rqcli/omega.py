@@ -45,6 +45,13 @@ from rqcli.tasks import Task
 AUTO_RATIO = 1.0
 WARN_RATIO = 10.0
 WEAK_RATIO = 0.3
+# With alpha_hat = omega' (tied, the default for discrete priors without an entropy
+# temperature) the same ratio means a far weaker hold on the prior: measured on a PPO CartPole
+# prior (benchmarks/results/knob-*.md), ratios 1-20 lost the task in some seed, 30 kept it in
+# every seed, 100 did not move the policy; auto targets 30, the warnings move with it.
+TIED_AUTO_RATIO = 30.0
+TIED_WARN_RATIO = 60.0
+TIED_WEAK_RATIO = 20.0
 
 
 @dataclass
@@ -58,6 +65,7 @@ class PriorScale:
     prior_entropy: float | None = None  # E_s[H(pi(.|s))] on the same states (continuous priors)
     addon_min: float | None = None  # the add-on's extremes on the same (perturbed) steps
     addon_max: float | None = None
+    tied: bool = False  # alpha_hat = omega': the TIED_* ratios apply
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -71,20 +79,29 @@ class PriorScale:
             "prior_entropy": self.prior_entropy,
             "addon_min": self.addon_min,
             "addon_max": self.addon_max,
-            "auto_ratio": AUTO_RATIO,
-            "warn_ratio": WARN_RATIO,
-            "weak_ratio": WEAK_RATIO,
+            "tied": self.tied,
+            "auto_ratio": TIED_AUTO_RATIO if self.tied else AUTO_RATIO,
+            "warn_ratio": self.warn_ratio,
+            "weak_ratio": self.weak_ratio,
         }
+
+    @property
+    def warn_ratio(self) -> float:
+        return TIED_WARN_RATIO if self.tied else WARN_RATIO
+
+    @property
+    def weak_ratio(self) -> float:
+        return TIED_WEAK_RATIO if self.tied else WEAK_RATIO
 
     @property
     def dominated(self) -> bool:
         """The prior term swamps the add-on: customization will barely move the policy."""
-        return self.ratio > WARN_RATIO
+        return self.ratio > self.warn_ratio
 
     @property
     def weak(self) -> bool:
         """The add-on swamps the prior term: the basic task may be given up."""
-        return self.ratio < WEAK_RATIO
+        return self.ratio < self.weak_ratio
 
 
 def measure_prior_scale(
@@ -120,7 +137,11 @@ def measure_prior_scale(
     lo, hi = np.percentile(addons, [5, 95])
     addon_range = float(hi - lo) if hi > lo else float(np.max(np.abs(addons)) or 1.0)
     auto = omega_prime == "auto"
-    if auto:
+    tied = alpha_hat == "omega"
+    if auto and tied:
+        # alpha_hat follows omega': no cap from it
+        w = float(np.clip(TIED_AUTO_RATIO * addon_range / max(gap, 1e-8), 1e-4, 1e3))
+    elif auto:
         cap = float(alpha_hat) if not isinstance(alpha_hat, str) else 1.0
         w = float(np.clip(AUTO_RATIO * addon_range / max(gap, 1e-8), 1e-4, cap))
     else:
@@ -135,6 +156,7 @@ def measure_prior_scale(
         prior_entropy=None if prior.discrete else prior_entropy(prior, batch, rng),
         addon_min=float(np.min(addons)),
         addon_max=float(np.max(addons)),
+        tied=tied,
     )
 
 

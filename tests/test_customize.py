@@ -808,3 +808,36 @@ def test_critic_warmup_holds_the_actor_while_the_critics_learn(tmp_path):
     diff = sum(float((v - actor0[k]).abs().sum()) for k, v in moved.actor.state_dict().items())
     assert diff > 0
     assert float(th.exp(moved.log_ent_coef.detach())) != pytest.approx(0.1, rel=1e-5)
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_the_default_knob_ties_alpha_hat_for_priors_without_a_temperature(tmp_path, priors):
+    """A PPO prior with no omega'/alpha_hat given: omega' = auto at the tied ratio and
+    alpha_hat = omega'; a soft-DQN prior keeps appendix Table 4 (omega' = alpha_hat = 1)."""
+    from rqcli.omega import TIED_AUTO_RATIO
+
+    ppo = save(onpolicy_model("ppo", sharpen=60.0), tmp_path / "ppo.zip")
+    result = customize(
+        ppo, CART_ADDON, task="cartpole", timesteps=60, out=tmp_path / "ppo_run",
+        eval_episodes=0, progress=False, hp=DQN_HP,
+    )  # fmt: skip
+    cfg = _config(result.run_dir)
+    hp, scale = cfg["hyperparams"], cfg["prior_scale"]
+    assert cfg["knob"].startswith("no-temperature prior")
+    assert scale["tied"] and scale["auto"] and scale["auto_ratio"] == TIED_AUTO_RATIO
+    assert hp["alpha_hat"] == pytest.approx(hp["omega_prime"])
+    assert scale["ratio"] == pytest.approx(TIED_AUTO_RATIO, rel=1e-6)
+    # given explicitly, the user's values stand
+    given = customize(
+        ppo, CART_ADDON, task="cartpole", timesteps=60, out=tmp_path / "ppo_given",
+        omega_prime=0.5, eval_episodes=0, progress=False, hp=DQN_HP,
+    )  # fmt: skip
+    g = _config(given.run_dir)
+    assert g["hyperparams"]["omega_prime"] == 0.5 and g["hyperparams"]["alpha_hat"] == 1.0
+    assert not g["prior_scale"]["tied"]
+    soft = customize(
+        priors["soft"], CART_ADDON, timesteps=60, out=tmp_path / "soft_run",
+        eval_episodes=0, progress=False, hp=DQN_HP,
+    )  # fmt: skip
+    s = _config(soft.run_dir)["hyperparams"]
+    assert s["omega_prime"] == 1.0 and s["alpha_hat"] == 1.0
