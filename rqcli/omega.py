@@ -46,8 +46,10 @@ AUTO_RATIO = 1.0
 WARN_RATIO = 10.0
 WEAK_RATIO = 0.3
 # With alpha_hat = omega' (tied, the default for discrete priors without an entropy
-# temperature) the same ratio means a far weaker hold on the prior: measured on a PPO CartPole
-# prior (benchmarks/results/knob-*.md), ratios 1-20 lost the task in some seed, 30 kept it in
+# temperature) the same ratio keeps the task less well: at alpha_hat = 1 the soft backup pays
+# up to alpha_hat ln|A| per step for staying alive and pi_hat explores widely; tied, only the
+# termination offset pays for it. Measured on a PPO CartPole prior (benchmarks/results/knob-*.md,
+# docs/method.md "The trade-off knob"): ratios 1-20 lost the task in some seed, 30 kept it in
 # every seed, 100 did not move the policy; auto targets 30, the warnings move with it.
 TIED_AUTO_RATIO = 30.0
 TIED_WARN_RATIO = 60.0
