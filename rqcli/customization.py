@@ -31,7 +31,13 @@ from rqcli.config import (
 from rqcli.errors import RQError
 from rqcli.eval_curve import CURVE_FILE, EvalCurve
 from rqcli.inputs import infer_task, run_config
-from rqcli.omega import parse_alpha_hat, resolve_addon_offset, resolve_omega_prime, warn_scale
+from rqcli.omega import (
+    check_addon_offset,
+    parse_alpha_hat,
+    resolve_addon_offset,
+    resolve_omega_prime,
+    warn_scale,
+)
 from rqcli.priors import PriorPolicy
 from rqcli.run_dirs import check_out_dir
 from rqcli.runs import claim_run_dir, write_metrics, write_run_files
@@ -319,6 +325,11 @@ def default_knob(method: str, prior: PriorPolicy, given: dict) -> dict:
 
 def check_method_hp(algo: str, hp: dict) -> None:
     """RQError for hyperparameters a customization method cannot honour."""
+    check_addon_offset(hp.get("addon_offset"))
+    if hp.get("critic_warmup_steps") and not algo.endswith("sac"):
+        raise RQError(
+            f"critic_warmup_steps applies to SAC-based methods only; {algo} has no actor to hold"
+        )
     n_steps = hp.get("n_steps") or 1
     if algo not in ("soft-dqn", "sac") and (not isinstance(n_steps, int) or n_steps > 1):
         # SB3's n-step target sums r_R over the n steps and drops the omega' log pi and
@@ -377,9 +388,7 @@ def build_model(
         # SB3's own checks of its arguments (an unknown keyword, a value it rejects)
         raise RQError(f"bad hyperparameter for {algo}: {exc}; check --hp / --config") from None
     model.rq_schedules = schedule_specs(hp)  # rebuilt from text on load (zips are never unpickled)
-    if hp.get("critic_warmup_steps"):
-        if not hasattr(model, "critic_warmup_steps"):
-            raise RQError("critic_warmup_steps applies to SAC-based methods only")
+    if hp.get("critic_warmup_steps"):  # SAC-based (check_method_hp)
         model.critic_warmup_steps = int(hp["critic_warmup_steps"])
     if hp.get("init_actor") == "prior":
         _init_actor_from_prior(model, prior, algo)

@@ -184,10 +184,15 @@ def termination_offset(task: Task, scale: PriorScale) -> float:
 
 def resolve_addon_offset(value: Any, task: Task, scale: PriorScale) -> float:
     """``addon_offset`` as given (``auto`` or a finite number) -> the number added to r_R."""
-    if value in (None, "none"):
-        return 0.0
     if value == "auto":
         return termination_offset(task, scale)
+    return check_addon_offset(value)
+
+
+def check_addon_offset(value: Any) -> float | str:
+    """``auto``, None (0) or a finite number in [-1e6, 1e6]; anything else is an RQError."""
+    if value in (None, "auto"):
+        return 0.0 if value is None else value
     try:
         c = float(value)
     except (TypeError, ValueError):
