@@ -4,8 +4,9 @@ One residual run per (omega', seed), all evaluated on the same episodes (``EVAL_
 deterministic), plus the prior and (optionally) RL full on ``r + r_R`` per seed as reference
 points. omega' values are numbers, ``prior`` (the prior's own temperature) or multiples of the
 ``auto`` value: ``0.1x, 0.3x, 1x, 3x, 10x`` (:func:`rqcli.omega.resolve_omega_prime`). alpha_hat
-is one value for every point (default: ``residual.yml``), or ``omega``: alpha_hat = omega' at
-each point (the pairing for which a zero add-on returns the prior exactly, docs/method.md).
+is one value for every point (default: ``residual.yml``; ``omega`` for discrete priors without
+an entropy temperature, as ``rq customize``), or ``omega``: alpha_hat = omega' at each point
+(the pairing for which a zero add-on returns the prior exactly, docs/method.md).
 
 The units are the same as ``rq compare``'s (:mod:`rqcli.comparison.execute`): they run on any
 execution backend (:mod:`rqcli.backends`: local processes or Ray), each writes
@@ -68,9 +69,8 @@ def resolve_grid(grid, prior, task, addon, alpha_hat) -> list[dict[str, Any]]:
     points = []
     for entry in grid:
         if isinstance(entry, str) and entry.endswith("x"):
-            if auto is None:
-                cap = alpha_hat if isinstance(alpha_hat, float) else "auto"
-                auto = resolve_omega_prime("auto", prior, task, addon, cap).omega_prime
+            if auto is None:  # what rq customize's auto picks with this alpha_hat
+                auto = resolve_omega_prime("auto", prior, task, addon, alpha_hat).omega_prime
             w, label = float(entry[:-1]) * auto, entry
         elif entry == "prior":
             w, label = resolve_omega_prime("prior", prior, task, addon, 1.0).omega_prime, "prior"
@@ -118,6 +118,8 @@ def sweep(
     inp = load_inputs(task, prior, addon, prior_temperature, methods)
     discrete = inp.prior.discrete
     default_a = resolve_hyperparams("residual", inp.task.name).get("alpha_hat", 1.0)
+    if alpha_hat is None and discrete and inp.prior.entropy_temperature() is None:
+        alpha_hat = "omega"  # the default knob for priors without a temperature (customize's)
     a = (
         "omega"
         if alpha_hat == "omega"
