@@ -52,6 +52,7 @@ WEAK_RATIO = 0.3
 # docs/method.md "The trade-off knob"): ratios 1-20 lost the task in some seed, 30 kept it in
 # every seed, 100 did not move the policy; auto targets 30, the warnings move with it.
 TIED_AUTO_RATIO = 30.0
+MIN_RANGE = 1e-6  # per-step add-on ranges below this count as a constant add-on
 TIED_WARN_RATIO = 60.0
 TIED_WEAK_RATIO = 20.0
 
@@ -137,7 +138,10 @@ def measure_prior_scale(
     batch = np.stack(states).astype(np.float32)
     gap = _prior_gap(prior, batch, rng)
     lo, hi = np.percentile(addons, [5, 95])
-    addon_range = float(hi - lo) if hi > lo else float(np.max(np.abs(addons)) or 1.0)
+    # a (nearly) constant add-on gives auto no scale to match: it would drive omega' toward 0
+    # and let Q_R's initial noise replace the prior; such an add-on counts as range 1
+    addon_range = float(hi - lo) if hi - lo > MIN_RANGE else float(np.max(np.abs(addons)))
+    addon_range = addon_range if addon_range > MIN_RANGE else 1.0
     auto = omega_prime == "auto"
     tied = alpha_hat == "omega"
     if auto and tied:

@@ -841,3 +841,17 @@ def test_the_default_knob_ties_alpha_hat_for_priors_without_a_temperature(tmp_pa
     )  # fmt: skip
     s = _config(soft.run_dir)["hyperparams"]
     assert s["omega_prime"] == 1.0 and s["alpha_hat"] == 1.0
+
+
+def test_a_nearly_constant_addon_does_not_drive_auto_omega_to_zero(priors, tmp_path):
+    prior = load_prior(priors["soft_bare"], CARTPOLE, algo="dqn", temperature=1.0)
+    tiny = tmp_path / "tiny.yaml"
+    tiny.write_text("task: cartpole\nexpression: 1e-9 * x\n")
+    zero = tmp_path / "zero.yaml"
+    zero.write_text("task: cartpole\nexpression: 0 * x\n")
+    scales = [
+        measure_prior_scale(prior, CARTPOLE, load_addon(f, CARTPOLE), "auto", "omega", 300)
+        for f in (tiny, zero)
+    ]
+    for s in scales:
+        assert s.addon_range == 1.0 and s.omega_prime * s.prior_gap == pytest.approx(30.0)
