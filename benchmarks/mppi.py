@@ -3,7 +3,8 @@ planner stepping one env copy per sample in Python, and zero-shot quality agains
 
     .venv/bin/python benchmarks/mppi.py speed   [--states 10] [--samples 64] [--horizon 16]
     .venv/bin/python benchmarks/mppi.py quality --task hopper --prior priors/hopper/sac.zip \
-        --episodes 5 [--max-steps 1000] [--omega-prime prior] [--noise-std 0.3] [--lam 1]
+        --episodes 5 [--max-steps 1000] [--omega-prime prior] [--noise-std 0.3] [--lam 1] \
+        [--iterations 1]
 
 ``speed``: Hopper-v5 with the shipped prior (``priors/hopper/sac.zip``). Along one prior
 episode, at ``--states`` states, each variant plans one decision from the same snapshot with
@@ -103,12 +104,46 @@ def speed(args) -> dict:
     }
 
 
+def prior_cut(prior, task, addon, episodes: int, max_steps: int) -> dict:
+    """The prior's episodes cut at ``max_steps`` like the planner's: mean basic and add-on
+    returns and each metric's per-step mean over the same steps (deterministic, seeds 1e6 + i)."""
+    basic, extra, metrics = [], [], {m.name: [] for m in task.metrics}
+    for i in range(episodes):
+        env = make_env(task, addon, channel="basic", monitor=False)
+        obs, _ = env.reset(seed=EVAL_SEED + i)
+        b = a = 0.0
+        n = 0
+        sums = dict.fromkeys(metrics, 0.0)
+        while n < max_steps:
+            n += 1
+            action, _ = prior.predict(np.asarray(obs)[None], deterministic=True)
+            obs, _, term, trunc, info = env.step(action[0])
+            b += info["rq"]["basic"]
+            a += info["rq"]["addon"]
+            for m in task.metrics:
+                sums[m.name] += float(info["rq_features"][m.feature])
+            if term or trunc:
+                break
+        env.close()
+        basic.append(b)
+        extra.append(a)
+        for k in metrics:
+            metrics[k].append(sums[k] / n)
+    return {
+        "max_steps": max_steps,
+        "basic_return": float(np.mean(basic)),
+        "addon_return": float(np.mean(extra)),
+        **{k: float(np.mean(v)) for k, v in metrics.items()},
+    }
+
+
 def quality(args) -> dict:
     task = get_task(args.task)
     addon = load_addon(task.default_addon_path, task)
     prior = load_prior(args.prior, task)
     t0 = time.time()
     base = evaluate(prior, task, addon=addon, episodes=args.episodes, seed=EVAL_SEED)["summary"]
+    cut = prior_cut(prior, task, addon, args.episodes, args.max_steps) if args.max_steps else None
     w = args.omega_prime
     w = float(w) if w not in ("auto", "prior") else w
     settings = MPPISettings(
@@ -118,6 +153,7 @@ def quality(args) -> dict:
         noise_std=args.noise_std,
         omega_prime=w,
         max_steps=args.max_steps,
+        iterations=args.iterations,
     )
     t1 = time.time()
     res = plan(task, prior, addon, settings, episodes=args.episodes, seed=EVAL_SEED)
@@ -131,6 +167,7 @@ def quality(args) -> dict:
         "max_steps": args.max_steps,
         "planner": summ["planner"],
         "prior_summary": base,
+        "prior_cut": cut,
         "mppi_summary": summ,
         "wall_time_s": {"prior": t1 - t0, "mppi": time.time() - t1},
     }
@@ -179,6 +216,12 @@ def render(results: list[dict]) -> str:
                     f"{x['basic_return']['mean']:.2f} ± {x['basic_return']['std']:.2f} | "
                     f"{x['addon_return']['mean']:.2f} | {met.get('mean', float('nan')):.4g} |"
                 )
+            cut = r.get("prior_cut")
+            if cut:  # the prior over the planner's steps (success is not defined on a cut)
+                lines.append(
+                    f"| prior, first {cut['max_steps']} steps | - | {cut['basic_return']:.2f} | "
+                    f"{cut['addon_return']:.2f} | {cut.get(metric, float('nan')):.4g} |"
+                )
     return "\n".join(lines) + "\n"
 
 
@@ -199,6 +242,7 @@ def main() -> None:
     ap.add_argument("--omega-prime", default="prior")
     ap.add_argument("--noise-std", type=float, default=0.3)
     ap.add_argument("--lam", type=float, default=1.0)
+    ap.add_argument("--iterations", type=int, default=1)
     args = ap.parse_args()
     result = speed(args) if args.what == "speed" else quality(args)
     old = json.loads(OUT_JSON.read_text()) if OUT_JSON.exists() else []
