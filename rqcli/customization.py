@@ -33,6 +33,7 @@ from rqcli.eval_curve import CURVE_FILE, EvalCurve
 from rqcli.inputs import infer_task, run_config
 from rqcli.omega import (
     check_addon_offset,
+    default_knob,
     parse_alpha_hat,
     resolve_addon_offset,
     resolve_omega_prime,
@@ -309,18 +310,6 @@ def customize(
             warnings.warn(line, TaskLossWarning, stacklevel=2)
     write_metrics(run_dir, result.metrics)
     return result
-
-
-def default_knob(method: str, prior: PriorPolicy, given: dict) -> dict:
-    """The trade-off knob where the user set neither omega' nor alpha_hat (docs/method.md, "The
-    trade-off knob"): a discrete prior without an entropy temperature (PPO, A2C, DQN, BC/GAIL
-    generators other than soft DQN) gets ``omega' = auto`` at the tied ratio and
-    ``alpha_hat = omega'``; soft priors keep residual.yml (appendix Table 4: omega' = alpha)."""
-    if method != "residual" or not prior.discrete or prior.entropy_temperature() is not None:
-        return {}
-    if "omega_prime" in given or "alpha_hat" in given:
-        return {}
-    return {"omega_prime": "auto", "alpha_hat": "omega"}
 
 
 def check_method_hp(algo: str, hp: dict) -> None:

@@ -166,6 +166,18 @@ def measure_prior_scale(
     )
 
 
+def default_knob(method: str, prior: PriorPolicy, given: dict) -> dict:
+    """The trade-off knob where the user set neither omega' nor alpha_hat (docs/method.md, "The
+    trade-off knob"): a discrete prior without an entropy temperature (PPO, A2C, DQN, BC/GAIL
+    generators other than soft DQN) gets ``omega' = auto`` at the tied ratio and
+    ``alpha_hat = omega'``; soft priors keep residual.yml (appendix Table 4: omega' = alpha)."""
+    if method != "residual" or not prior.discrete or prior.entropy_temperature() is not None:
+        return {}
+    if "omega_prime" in given or "alpha_hat" in given:
+        return {}
+    return {"omega_prime": "auto", "alpha_hat": "omega"}
+
+
 def termination_offset(task: Task, scale: PriorScale) -> float:
     """The constant c added to r_R for training so that ending an episode never pays where the
     prior avoids ending it, and never costs where the prior seeks it (docs/method.md, "The
