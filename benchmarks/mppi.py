@@ -202,7 +202,8 @@ def render(results: list[dict]) -> str:
                 f"## Quality: {r['task']}, {r['episodes']} episodes (seeds 1e6 + i)"
                 + (f", cut at {r['max_steps']} steps" if r["max_steps"] else ""),
                 "",
-                f"Planner: K {s['samples']}, H {s['horizon']}, lambda {s['lam']}, noise "
+                f"Planner: K {s['samples']}, H {s['horizon']}, {s.get('iterations', 1)} "
+                f"iteration(s), lambda {s['lam']}, noise "
                 f"{s['noise_std']}, omega' {s['omega_prime']:.4g}, gamma {s['gamma']:.3g}; "
                 f"{m['decisions_per_second']:.2f} decisions/s; prior `{r['prior']}`.",
                 "",
