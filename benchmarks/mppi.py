@@ -104,13 +104,13 @@ def speed(args) -> dict:
     }
 
 
-def prior_cut(prior, task, addon, episodes: int, max_steps: int) -> dict:
+def prior_cut(prior, task, addon, episodes: int, max_steps: int, seed: int = EVAL_SEED) -> dict:
     """The prior's episodes cut at ``max_steps`` like the planner's: mean basic and add-on
     returns and each metric's per-step mean over the same steps (deterministic, seeds 1e6 + i)."""
     basic, extra, metrics = [], [], {m.name: [] for m in task.metrics}
     for i in range(episodes):
         env = make_env(task, addon, channel="basic", monitor=False)
-        obs, _ = env.reset(seed=EVAL_SEED + i)
+        obs, _ = env.reset(seed=seed + i)
         b = a = 0.0
         n = 0
         sums = dict.fromkeys(metrics, 0.0)
@@ -142,8 +142,12 @@ def quality(args) -> dict:
     addon = load_addon(task.default_addon_path, task)
     prior = load_prior(args.prior, task)
     t0 = time.time()
-    base = evaluate(prior, task, addon=addon, episodes=args.episodes, seed=EVAL_SEED)["summary"]
-    cut = prior_cut(prior, task, addon, args.episodes, args.max_steps) if args.max_steps else None
+    base = evaluate(prior, task, addon=addon, episodes=args.episodes, seed=args.seed)["summary"]
+    cut = (
+        prior_cut(prior, task, addon, args.episodes, args.max_steps, args.seed)
+        if args.max_steps
+        else None
+    )
     w = args.omega_prime
     w = float(w) if w not in ("auto", "prior") else w
     settings = MPPISettings(
@@ -156,7 +160,7 @@ def quality(args) -> dict:
         iterations=args.iterations,
     )
     t1 = time.time()
-    res = plan(task, prior, addon, settings, episodes=args.episodes, seed=EVAL_SEED)
+    res = plan(task, prior, addon, settings, episodes=args.episodes, seed=args.seed)
     summ = res["summary"]
     print(json.dumps({k: summ[k] for k in ("basic_return", "addon_return", "success_rate")}))
     return {
@@ -164,6 +168,7 @@ def quality(args) -> dict:
         "task": args.task,
         "prior": args.prior,
         "episodes": args.episodes,
+        "seed": args.seed,
         "max_steps": args.max_steps,
         "planner": summ["planner"],
         "prior_summary": base,
@@ -199,7 +204,8 @@ def render(results: list[dict]) -> str:
             metric = get_task(r["task"]).metrics[0].name
             lines += [
                 "",
-                f"## Quality: {r['task']}, {r['episodes']} episodes (seeds 1e6 + i)"
+                f"## Quality: {r['task']}, {r['episodes']} episodes (seeds "
+                f"{r.get('seed', EVAL_SEED)} + i)"
                 + (f", cut at {r['max_steps']} steps" if r["max_steps"] else ""),
                 "",
                 f"Planner: K {s['samples']}, H {s['horizon']}, {s.get('iterations', 1)} "
@@ -244,6 +250,7 @@ def main() -> None:
     ap.add_argument("--noise-std", type=float, default=0.3)
     ap.add_argument("--lam", type=float, default=1.0)
     ap.add_argument("--iterations", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=EVAL_SEED, help="episode i is seeded seed + i")
     args = ap.parse_args()
     result = speed(args) if args.what == "speed" else quality(args)
     old = json.loads(OUT_JSON.read_text()) if OUT_JSON.exists() else []
