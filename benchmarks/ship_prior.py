@@ -5,18 +5,25 @@ evaluation on the episodes ``rq eval`` uses).
     .venv/bin/python benchmarks/ship_prior.py RUN_DIR [--episodes 200] [--note TEXT]
 
 The zip is the run's ``best_model.zip`` (the best periodic evaluation) when there is one, else
-its ``model.zip``; it is loaded back through rq's safe path before it is written.
+its ``model.zip``; it is loaded back through rq's safe path before it is written, and shipped
+without its optimizers' running state (:func:`strip_optimizer_state`: about half the bytes).
+``--strip ZIP [ZIP ...]`` does only that to zips already shipped.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import json
+import os
 import shutil
+import tempfile
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
+import torch
 import yaml
 from common import ROOT
 
@@ -28,12 +35,48 @@ from rqcli.tasks import get_task
 PRIORS = ROOT.parent / "priors"
 
 
+def strip_optimizer_state(path: Path) -> tuple[int, int]:
+    """Rewrite the zip at ``path`` with every ``*optimizer.pth`` entry's ``state`` (Adam's
+    moments, as large as the weights twice over) emptied; ``param_groups`` stay, so SB3's own
+    ``load`` and rq's safe loader read it unchanged, and every other entry is copied byte for
+    byte. Read with ``torch.load(weights_only=True)`` (no pickle runs), replaced atomically.
+    Returns (bytes before, bytes after)."""
+    path = Path(path)
+    before = path.stat().st_size
+    with zipfile.ZipFile(path) as src:
+        entries = [(info, src.read(info.filename)) for info in src.infolist()]
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".zip.tmp")
+    os.close(fd)
+    try:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as dst:
+            for info, raw in entries:
+                if info.filename.endswith("optimizer.pth"):
+                    state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
+                    buf = io.BytesIO()
+                    torch.save({"state": {}, "param_groups": state["param_groups"]}, buf)
+                    raw = buf.getvalue()
+                dst.writestr(info, raw)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return before, path.stat().st_size
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("run", type=Path)
+    ap.add_argument("run", type=Path, nargs="?")
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--note", default="")
+    ap.add_argument("--strip", type=Path, nargs="+", metavar="ZIP")
     args = ap.parse_args()
+    if args.strip:
+        for path in args.strip:
+            b, a = strip_optimizer_state(path)
+            print(f"{path}: {b / 1e6:.2f} MB -> {a / 1e6:.2f} MB")
+        return
+    if args.run is None:
+        ap.error("give RUN_DIR (or --strip ZIP ...)")
     run = args.run
     config = yaml.safe_load((run / "config.yaml").read_text())
     task, algo = get_task(config["task"]), config["algo"]
@@ -55,6 +98,7 @@ def main() -> None:
     out_dir = PRIORS / task.name
     out_dir.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(source, out_dir / f"{algo}.zip")
+    strip_optimizer_state(out_dir / f"{algo}.zip")
     card = {
         "task": task.name,
         "env_id": task.env_id,

@@ -261,17 +261,34 @@ def _prior_gap(prior: PriorPolicy, batch: np.ndarray, rng: np.random.Generator) 
 MAX_WEIGHT = 1e6
 
 
+def _finite_or_none(text: str) -> float | None:
+    try:
+        x = float(text)
+    except ValueError:
+        return None
+    return x if math.isfinite(x) else None
+
+
 def parse_alpha_hat(value: Any, discrete: bool) -> float | str:
     """alpha_hat as given (a number > 0, ``auto`` for residual SAC, or ``omega``: alpha_hat =
     omega', the pairing for which a zero add-on returns the prior) -> float | "auto" | "omega"."""
     if value == "omega":
         return "omega"
-    if value == "auto":
+    if isinstance(value, str) and (value == "auto" or value.startswith("auto_")):
         if discrete:
             raise RQError(
-                "--alpha-hat auto is only available for continuous actions (residual SAC)"
+                f"--alpha-hat {value} is only available for continuous actions (residual SAC)"
             )
-        return "auto"
+        if value == "auto":
+            return "auto"
+        # SB3's own syntax: learned, starting at <init>, aiming at SB3's target entropy -|A|
+        init = _finite_or_none(value[len("auto_") :])
+        if init is None or not 0 < init <= MAX_WEIGHT:
+            raise RQError(
+                f"--alpha-hat auto_<init> needs a number in (0, {MAX_WEIGHT:g}] after 'auto_',"
+                f" got {value!r}"
+            )
+        return f"auto_{init:g}"
     try:
         a = float(value)
     except (TypeError, ValueError):

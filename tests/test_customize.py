@@ -855,3 +855,27 @@ def test_a_nearly_constant_addon_does_not_drive_auto_omega_to_zero(priors, tmp_p
     ]
     for s in scales:
         assert s.addon_range == 1.0 and s.omega_prime * s.prior_gap == pytest.approx(30.0)
+
+
+@pytest.mark.parametrize(
+    "alpha_hat, start, target",
+    [("auto", 0.1, "prior"), ("auto_1.0", 1.0, -1.0), ("auto_0.5", 0.5, -1.0)],
+)
+def test_learned_alpha_hat_start_and_target(tmp_path, priors, alpha_hat, start, target):
+    """``auto``: alpha_hat starts at omega' and aims at the prior's measured entropy;
+    SB3's ``auto_<init>``: starts at <init> and aims at SB3's -|A| (the A/B of docs/method.md)."""
+    result = customize(
+        priors["sac"], MC_ADDON, task="mountaincar", timesteps=100, omega_prime=0.1,
+        alpha_hat=alpha_hat, out=tmp_path / "run", eval_episodes=0, progress=False,
+        hp={**SAC_HP, "learning_starts": 1000},
+    )  # fmt: skip
+    model = load_model(result.model_path, MOUNTAINCAR)
+    assert float(th.exp(model.log_ent_coef.detach())) == pytest.approx(start, rel=1e-5)
+    cfg = _config(result.run_dir)
+    if target == "prior":
+        entropy = cfg["prior_scale"]["prior_entropy"]
+        assert model.target_entropy == pytest.approx(entropy, abs=1e-4)
+        assert cfg["hyperparams"]["target_entropy"] == pytest.approx(entropy, abs=1e-4)
+    else:
+        assert model.target_entropy == pytest.approx(target)  # -dim(A), SB3's "auto"
+        assert "target_entropy" not in cfg["hyperparams"]

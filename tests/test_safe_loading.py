@@ -365,3 +365,57 @@ def test_the_shipped_priors_load_through_the_safe_path():
         action, _ = prior.predict(np.asarray(obs)[None], deterministic=True)
         assert task.spaces()[1].contains(action[0].astype(task.spaces()[1].dtype))
         assert card["evaluation"]["episodes"] >= 200
+
+
+def _optimizer_entries(path: Path) -> dict:
+    import io
+
+    with zipfile.ZipFile(path) as z:
+        return {
+            n: th.load(io.BytesIO(z.read(n)), map_location="cpu", weights_only=True)
+            for n in z.namelist()
+            if n.endswith("optimizer.pth")
+        }
+
+
+def test_shipping_strips_optimizer_state_and_keeps_the_policy(tmp_path, zips):
+    """benchmarks/ship_prior.py: optimizers keep their param_groups with an empty state, so SB3's
+    own load and rq's safe loader both read the zip and the policy is bit-identical."""
+    import shutil
+
+    from stable_baselines3 import SAC
+
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    try:
+        import ship_prior as ship
+    finally:
+        sys.path.remove(str(REPO / "benchmarks"))
+    src = tmp_path / "trained.zip"
+    model = SAC.load(zips["sac"], env=MOUNTAINCAR.make(), device="cpu")
+    model.learn(200)  # Adam moments exist after a few updates
+    model.save(src)
+    assert any(o["state"] for o in _optimizer_entries(src).values())
+    shipped = tmp_path / "shipped.zip"
+    shutil.copy(src, shipped)
+    before, after = ship.strip_optimizer_state(shipped)
+    assert after < 0.8 * before
+    assert all(not o["state"] and o["param_groups"] for o in _optimizer_entries(shipped).values())
+    obs = th.as_tensor(mountaincar_obs(64))
+    acts = th.linspace(-0.9, 0.9, 64).reshape(64, 1)
+    th.testing.assert_close(
+        load_prior(shipped, MOUNTAINCAR).log_prob(obs, acts),
+        load_prior(src, MOUNTAINCAR).log_prob(obs, acts),
+        rtol=0,
+        atol=0,
+    )
+    reloaded = SAC.load(shipped, device="cpu")  # plain SB3 still reads it
+    np.testing.assert_array_equal(
+        reloaded.predict(obs.numpy(), deterministic=True)[0],
+        model.predict(obs.numpy(), deterministic=True)[0],
+    )
+
+
+def test_the_shipped_priors_carry_no_optimizer_state():
+    for path in sorted((REPO / "priors").glob("*/*.zip")):
+        for name, opt in _optimizer_entries(path).items():
+            assert not opt["state"], f"{path.name}:{name} (run benchmarks/ship_prior.py --strip)"

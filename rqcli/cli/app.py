@@ -126,6 +126,13 @@ def number_or_word(value: str | None, flag: str, words: tuple[str, ...] = ("auto
         raise RQError(f"{flag} must be a number or {choices}, got '{value}'") from None
 
 
+def alpha_hat_flag(value: str | None):
+    """--alpha-hat: a number, 'auto', 'omega' or SB3's 'auto_<init>' (checked by the library)."""
+    if isinstance(value, str) and value.startswith("auto_"):
+        return value
+    return number_or_word(value, "--alpha-hat", ("auto", "omega"))
+
+
 def _usage_exceptions() -> tuple[tuple[type, ...], tuple[type, ...]]:
     """(usage errors, aborts) of the click that typer runs: its bundled copy, or click itself."""
     usage: list[type] = []

@@ -50,7 +50,7 @@ def sweep_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="Print front.json on stdout.")] = False,
 ) -> None:
     """Residual runs over a grid of omega' x seeds: the front of basic vs add-on return."""
-    from rqcli.cli.app import number_or_word
+    from rqcli.cli.app import alpha_hat_flag
     from rqcli.comparison import make_progress
     from rqcli.sweep import sweep
 
@@ -58,7 +58,7 @@ def sweep_cmd(
         addon=addon,
         task=task,
         omega_primes=omega_prime,
-        alpha_hat=number_or_word(alpha_hat, "--alpha-hat", ("auto", "omega")),
+        alpha_hat=alpha_hat_flag(alpha_hat),
         seeds=[s.strip() for s in seeds.split(",") if s.strip()],
         timesteps=timesteps,
         episodes=episodes,
