@@ -220,6 +220,13 @@ def customize(
         # a learned alpha_hat starts at omega' (ResidualSAC) and aims at the prior's own
         # entropy, not SB3's -|A| (which is unrelated to the prior)
         hp_all.setdefault("target_entropy", round(scale.prior_entropy, 4))
+        from rqcli.algos.residual_sac import warm_omega_prime
+
+        # ... and starts at the first step's omega'_t (recorded as auto_<start>)
+        start = warm_omega_prime(
+            scale.omega_prime, hp_all.get("warmstart_steps", 0), hp_all.get("warmstart_scale", 1)
+        )
+        hp_all["alpha_hat"] = f"auto_{start:.6g}"
     total = int(s.timesteps if s.timesteps is not None else hp_all.get("n_timesteps", 1e5))
     hp_all["n_timesteps"] = total
     if s.eval_every is not None and s.eval_points is not None:

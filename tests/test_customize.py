@@ -858,16 +858,22 @@ def test_a_nearly_constant_addon_does_not_drive_auto_omega_to_zero(priors, tmp_p
 
 
 @pytest.mark.parametrize(
-    "alpha_hat, start, target",
-    [("auto", 0.1, "prior"), ("auto_1.0", 1.0, -1.0), ("auto_0.5", 0.5, -1.0)],
+    "alpha_hat, warm, start, target",
+    [
+        ("auto", 0, 0.1, "prior"),
+        ("auto", 4.0, 0.4, "prior"),  # the warm start's omega'_t = 4 x 0.1
+        ("auto_1.0", 0, 1.0, -1.0),
+        ("auto_0.5", 4.0, 0.5, -1.0),
+    ],
 )
-def test_learned_alpha_hat_start_and_target(tmp_path, priors, alpha_hat, start, target):
-    """``auto``: alpha_hat starts at omega' and aims at the prior's measured entropy;
-    SB3's ``auto_<init>``: starts at <init> and aims at SB3's -|A| (the A/B of docs/method.md)."""
+def test_learned_alpha_hat_start_and_target(tmp_path, priors, alpha_hat, warm, start, target):
+    """``auto``: alpha_hat starts at the first step's omega'_t and aims at the prior's measured
+    entropy; SB3's ``auto_<init>``: starts at <init> and aims at -|A| (docs/method.md)."""
+    warmstart = {"warmstart_steps": 500, "warmstart_scale": warm} if warm else {}
     result = customize(
         priors["sac"], MC_ADDON, task="mountaincar", timesteps=100, omega_prime=0.1,
         alpha_hat=alpha_hat, out=tmp_path / "run", eval_episodes=0, progress=False,
-        hp={**SAC_HP, "learning_starts": 1000},
+        hp={**SAC_HP, "learning_starts": 1000, **warmstart},
     )  # fmt: skip
     model = load_model(result.model_path, MOUNTAINCAR)
     assert float(th.exp(model.log_ent_coef.detach())) == pytest.approx(start, rel=1e-5)

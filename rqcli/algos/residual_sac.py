@@ -19,6 +19,13 @@ from rqcli.algos.hooked_sac import HookedSAC
 from rqcli.algos.prior_carrier import PriorCarrier
 
 
+def warm_omega_prime(
+    omega_prime: float, warmstart_steps: int, warmstart_scale: float, num_timesteps: int = 0
+) -> float:
+    """omega'_t = omega' * warmstart_scale while num_timesteps < warmstart_steps, else omega'."""
+    return float(omega_prime) * (float(warmstart_scale) if num_timesteps < warmstart_steps else 1.0)
+
+
 class ResidualSAC(PriorCarrier, HookedSAC):
     """Residual SAC for continuous actions: twin critics learn Q_R, the actor is pi_hat.
 
@@ -35,9 +42,10 @@ class ResidualSAC(PriorCarrier, HookedSAC):
         ``log pi(a|s)`` of normalized actions; None only while loading (restored from the zip)
     :param omega_prime: omega' = omega * alpha, the weight of the prior's log pi
     :param alpha_hat: temperature of pi_hat, i.e. SAC's ``ent_coef``: a number, or ``"auto"`` to
-        learn it as SB3 does, starting at omega' (with a zero add-on pi_hat = pi exactly when
-        alpha_hat = omega'; SB3's own start, 1.0, would make pi_hat a flattened prior early in
-        the warm start), or ``"auto_<init>"``; ignored when ``kwargs`` has ``ent_coef``
+        learn it as SB3 does, starting at the first step's omega'_t (omega' x warmstart_scale
+        when there is a warm start: with a zero add-on pi_hat = pi exactly when alpha_hat =
+        omega'_t; SB3's own start, 1.0, would make pi_hat a flattened prior), or
+        ``"auto_<init>"``; ignored when ``kwargs`` has ``ent_coef``
     :param warmstart_steps: env steps (``num_timesteps``, all envs) during which omega' is scaled
     :param warmstart_scale: the factor on omega' during the warm start (appendix E.2: 10)
     :param kwargs: every other argument of :class:`~stable_baselines3.SAC` (learning rate,
@@ -62,7 +70,9 @@ class ResidualSAC(PriorCarrier, HookedSAC):
         self.omega_prime = float(omega_prime)
         self.warmstart_steps, self.warmstart_scale = int(warmstart_steps), float(warmstart_scale)
         if alpha_hat == "auto":
-            alpha_hat = f"auto_{self.omega_prime:.6g}"  # learned, starting at omega'
+            # learned, starting at the first step's omega'_t: pi_hat = pi then (a zero add-on's
+            # fixed point), the warm start included (docs/method.md, "Residual SAC")
+            alpha_hat = f"auto_{self.omega_prime_at(0):.6g}"
         kwargs.setdefault("ent_coef", alpha_hat)  # alpha_hat is SAC's entropy coefficient
         super().__init__(policy, env, **kwargs)
         if prior is not None:
@@ -71,10 +81,15 @@ class ResidualSAC(PriorCarrier, HookedSAC):
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_prior_now", "_prior_next"]
 
+    def omega_prime_at(self, num_timesteps: int) -> float:
+        """omega'_t after ``num_timesteps`` env steps: scaled during the warm start."""
+        return warm_omega_prime(
+            self.omega_prime, self.warmstart_steps, self.warmstart_scale, num_timesteps
+        )
+
     @property
     def effective_omega_prime(self) -> float:
-        scale = self.warmstart_scale if self.num_timesteps < self.warmstart_steps else 1.0
-        return self.omega_prime * scale
+        return self.omega_prime_at(self.num_timesteps)
 
     def prepare_batch(self, replay_data) -> None:
         # One prior pass for s and s' of the batch; log pi of any action is then closed-form.
