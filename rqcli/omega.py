@@ -116,7 +116,15 @@ def measure_prior_scale(
     steps: int = 1000,
     seed: int = 0,
 ) -> PriorScale:
-    """Sample states with the prior (30 % uniform actions) and compare omega' log pi to r_R."""
+    """Sample states with the prior (30 % uniform actions) and compare omega' log pi to r_R.
+    The prior's sampled actions draw from a torch generator seeded with ``seed`` (the global
+    one forked, so the caller's stream is untouched): same seed, same omega'."""
+    with th.random.fork_rng(devices=[]):
+        th.manual_seed(seed)
+        return _measure_prior_scale(prior, task, addon, omega_prime, alpha_hat, steps, seed)
+
+
+def _measure_prior_scale(prior, task, addon, omega_prime, alpha_hat, steps, seed) -> PriorScale:
     env = make_env(task, addon, channel="addon", monitor=False)
     rng = np.random.default_rng(seed)
     env.action_space.seed(seed)

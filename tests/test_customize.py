@@ -315,6 +315,16 @@ def test_measure_prior_scale_on_continuous_prior(tmp_path):
     scale = measure_prior_scale(prior, MOUNTAINCAR, addon, 0.1, 0.1, steps=200, seed=0)
     assert np.isfinite(scale.prior_gap) and scale.prior_gap > 0  # the mode beats uniform actions
     assert scale.addon_range == pytest.approx(0.1)  # r_R is 0 or -0.1
+    # same seed, same measurement, whatever the global torch stream (the prior samples actions)
+    th.manual_seed(123)
+    again = measure_prior_scale(prior, MOUNTAINCAR, addon, "auto", "auto", steps=200, seed=0)
+    th.manual_seed(456)
+    expected = th.rand(1)
+    th.manual_seed(456)
+    third = measure_prior_scale(prior, MOUNTAINCAR, addon, "auto", "auto", steps=200, seed=0)
+    assert th.rand(1) == expected  # the caller's stream is untouched
+    assert (again.prior_gap, again.prior_entropy) == (third.prior_gap, third.prior_entropy)
+    assert again.prior_gap == scale.prior_gap
 
 
 def test_customize_auto_records_the_chosen_omega(tmp_path, priors):
