@@ -216,13 +216,12 @@ def customize(
     hp_all["addon_offset"] = resolve_addon_offset(offset_spec, task, scale)
     if hp_all.get("alpha_hat") == "omega":
         hp_all["alpha_hat"] = scale.omega_prime  # tied: a zero add-on is then the prior exactly
-    if algo == "residual-sac" and a_hat == "auto" and scale.prior_entropy is not None:
-        # a learned alpha_hat starts at omega' (ResidualSAC) and aims at the prior's own
-        # entropy, not SB3's -|A| (which is unrelated to the prior)
-        hp_all.setdefault("target_entropy", round(scale.prior_entropy, 4))
+    if algo == "residual-sac" and a_hat == "auto":
         from rqcli.algos.residual_sac import warm_omega_prime
 
-        # ... and starts at the first step's omega'_t (recorded as auto_<start>)
+        # a learned alpha_hat starts at the first step's omega'_t (pi_hat = pi there) and aims
+        # at SB3's -dim(A): the prior's own entropy as the target lost parking in 3 of 3 runs
+        # (docs/method.md, "Residual SAC"); recorded as auto_<start>
         start = warm_omega_prime(
             scale.omega_prime, hp_all.get("warmstart_steps", 0), hp_all.get("warmstart_scale", 1)
         )

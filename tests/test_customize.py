@@ -870,15 +870,15 @@ def test_a_nearly_constant_addon_does_not_drive_auto_omega_to_zero(priors, tmp_p
 @pytest.mark.parametrize(
     "alpha_hat, warm, start, target",
     [
-        ("auto", 0, 0.1, "prior"),
-        ("auto", 4.0, 0.4, "prior"),  # the warm start's omega'_t = 4 x 0.1
+        ("auto", 0, 0.1, -1.0),
+        ("auto", 4.0, 0.4, -1.0),  # the warm start's omega'_t = 4 x 0.1
         ("auto_1.0", 0, 1.0, -1.0),
         ("auto_0.5", 4.0, 0.5, -1.0),
     ],
 )
 def test_learned_alpha_hat_start_and_target(tmp_path, priors, alpha_hat, warm, start, target):
-    """``auto``: alpha_hat starts at the first step's omega'_t and aims at the prior's measured
-    entropy; SB3's ``auto_<init>``: starts at <init> and aims at -|A| (docs/method.md)."""
+    """``auto``: alpha_hat starts at the first step's omega'_t, SB3's ``auto_<init>`` at <init>;
+    both aim at SB3's -|A| (the prior's entropy as target lost parking: docs/method.md)."""
     warmstart = {"warmstart_steps": 500, "warmstart_scale": warm} if warm else {}
     result = customize(
         priors["sac"], MC_ADDON, task="mountaincar", timesteps=100, omega_prime=0.1,
@@ -888,10 +888,7 @@ def test_learned_alpha_hat_start_and_target(tmp_path, priors, alpha_hat, warm, s
     model = load_model(result.model_path, MOUNTAINCAR)
     assert float(th.exp(model.log_ent_coef.detach())) == pytest.approx(start, rel=1e-5)
     cfg = _config(result.run_dir)
-    if target == "prior":
-        entropy = cfg["prior_scale"]["prior_entropy"]
-        assert model.target_entropy == pytest.approx(entropy, abs=1e-4)
-        assert cfg["hyperparams"]["target_entropy"] == pytest.approx(entropy, abs=1e-4)
-    else:
-        assert model.target_entropy == pytest.approx(target)  # -dim(A), SB3's "auto"
-        assert "target_entropy" not in cfg["hyperparams"]
+    assert model.target_entropy == pytest.approx(target)  # -dim(A), SB3's "auto"
+    assert "target_entropy" not in cfg["hyperparams"]
+    recorded = cfg["hyperparams"]["alpha_hat"]
+    assert recorded.startswith("auto_") and float(recorded[5:]) == pytest.approx(start)
