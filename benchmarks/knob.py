@@ -12,6 +12,7 @@ prior and of the customized policy, plus the add-on per step. Rules:
   (``rqcli.omega.termination_offset``)
 - ``table4`` / ``table4+offset``: the task's residual.yml omega' and alpha_hat (appendix
   Table 4: the paper's settings for soft priors), without / with the offset
+- ``default``: nothing given, what ``rq customize`` picks for this prior (the multiple is ignored)
 
 Every finished unit is appended to ``--json`` (a rerun skips it); ``--md`` gets the table.
 
@@ -38,6 +39,8 @@ RULES = {
     # multiple is ignored (omega' is the table's)
     "table4": {"alpha_hat": None, "addon_offset": 0.0, "omega_prime": None},
     "table4+offset": {"alpha_hat": None, "addon_offset": "auto", "omega_prime": None},
+    # rq customize's default for this prior (omega.default_knob): nothing given
+    "default": {"alpha_hat": None, "addon_offset": "auto", "omega_prime": None},
     "today": {"alpha_hat": None, "addon_offset": 0.0},
     "tied": {"alpha_hat": "omega", "addon_offset": 0.0},
     "tied+offset": {"alpha_hat": "omega", "addon_offset": "auto"},

@@ -49,12 +49,18 @@ WEAK_RATIO = 0.3
 # temperature) the same ratio keeps the task less well: at alpha_hat = 1 the soft backup pays
 # up to alpha_hat ln|A| per step for staying alive and pi_hat explores widely; tied, only the
 # termination offset pays for it. Measured on a PPO CartPole prior (benchmarks/results/knob-*.md,
-# docs/method.md "The trade-off knob"): ratios 1-20 lost the task in some seed, 30 kept it in
-# every seed, 100 did not move the policy; auto targets 30, the warnings move with it.
-TIED_AUTO_RATIO = 30.0
+# docs/method.md "The trade-off knob"): omega' 0.004-0.08 lost the task in some seed, 0.12-0.15
+# kept it in every seed (+18-30 % add-on per step), 0.4-0.5 did not move the policy. Measured
+# over SCALE_STEPS steps that band is ratio ~8-11: auto targets 10, the warnings move with it.
+# (The first calibration, 30, rested on a 1000-step measurement whose add-on range varies 4x
+# with the sampling stream.)
+TIED_AUTO_RATIO = 10.0
 MIN_RANGE = 1e-6  # per-step add-on ranges below this count as a constant add-on
-TIED_WARN_RATIO = 60.0
-TIED_WEAK_RATIO = 20.0
+TIED_WARN_RATIO = 20.0
+TIED_WEAK_RATIO = 7.0
+# prior-scale steps: at 1000 (two CartPole episodes) the add-on's 5-95 % range varied 0.11-0.46
+# over five seeds on one prior and add-on, at 5000 0.22-0.40
+SCALE_STEPS = 5000
 
 
 @dataclass
@@ -113,7 +119,7 @@ def measure_prior_scale(
     addon: AddOn,
     omega_prime: float | str,
     alpha_hat: float | str,
-    steps: int = 1000,
+    steps: int = SCALE_STEPS,
     seed: int = 0,
 ) -> PriorScale:
     """Sample states with the prior (30 % uniform actions) and compare omega' log pi to r_R.

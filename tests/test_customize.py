@@ -863,8 +863,11 @@ def test_a_nearly_constant_addon_does_not_drive_auto_omega_to_zero(priors, tmp_p
         measure_prior_scale(prior, CARTPOLE, load_addon(f, CARTPOLE), "auto", "omega", 300)
         for f in (tiny, zero)
     ]
+    from rqcli.omega import TIED_AUTO_RATIO
+
     for s in scales:
-        assert s.addon_range == 1.0 and s.omega_prime * s.prior_gap == pytest.approx(30.0)
+        assert s.addon_range == 1.0
+        assert s.omega_prime * s.prior_gap == pytest.approx(TIED_AUTO_RATIO)
 
 
 @pytest.mark.parametrize(
