@@ -39,12 +39,13 @@ RULES = {
     # multiple is ignored (omega' is the table's)
     "table4": {"alpha_hat": None, "addon_offset": 0.0, "omega_prime": None},
     "table4+offset": {"alpha_hat": None, "addon_offset": "auto", "omega_prime": None},
-    # rq customize's default for this prior (omega.default_knob): nothing given
-    "default": {"alpha_hat": None, "addon_offset": "auto", "omega_prime": None},
     "today": {"alpha_hat": None, "addon_offset": 0.0},
     "tied": {"alpha_hat": "omega", "addon_offset": 0.0},
     "tied+offset": {"alpha_hat": "omega", "addon_offset": "auto"},
 }
+# rq customize's default (nothing given: omega.default_knob picks the rule for this prior) is
+# table4+offset's spec; the name says which question a run answers
+RULES["default"] = RULES["table4+offset"]
 
 
 def run_unit(args, rule: str, mult: float, seed: int, auto_w: float) -> dict:

@@ -275,45 +275,34 @@ def _prior_gap(prior: PriorPolicy, batch: np.ndarray, rng: np.random.Generator) 
 MAX_WEIGHT = 1e6
 
 
-def _finite_or_none(text: str) -> float | None:
-    try:
-        x = float(text)
-    except ValueError:
-        return None
-    return x if math.isfinite(x) else None
-
-
 def parse_alpha_hat(value: Any, discrete: bool) -> float | str:
-    """alpha_hat as given (a number > 0, ``auto`` for residual SAC, or ``omega``: alpha_hat =
-    omega', the pairing for which a zero add-on returns the prior) -> float | "auto" | "omega"."""
+    """alpha_hat as given -> float | "auto" | "auto_<init>" | "omega": a number > 0; ``auto``
+    (residual SAC: learned, starting at omega'_t) or SB3's ``auto_<init>`` (learned, starting
+    at <init>), continuous actions only; or ``omega``: alpha_hat = omega', the pairing for which
+    a zero add-on returns the prior."""
     if value == "omega":
         return "omega"
-    if isinstance(value, str) and (value == "auto" or value.startswith("auto_")):
-        if discrete:
-            raise RQError(
-                f"--alpha-hat {value} is only available for continuous actions (residual SAC)"
-            )
-        if value == "auto":
-            return "auto"
-        # SB3's own syntax: learned, starting at <init>, aiming at SB3's target entropy -|A|
-        init = _finite_or_none(value[len("auto_") :])
-        if init is None or not 0 < init <= MAX_WEIGHT:
-            raise RQError(
-                f"--alpha-hat auto_<init> needs a number in (0, {MAX_WEIGHT:g}] after 'auto_',"
-                f" got {value!r}"
-            )
-        return f"auto_{init:g}"
+    learned = isinstance(value, str) and (value == "auto" or value.startswith("auto_"))
+    if learned and discrete:
+        raise RQError(
+            f"--alpha-hat {value} is only available for continuous actions (residual SAC)"
+        )
+    if value == "auto":
+        return "auto"
+    text = value[len("auto_") :] if learned else value
     try:
-        a = float(value)
+        a = float(text)
     except (TypeError, ValueError):
         raise RQError(
-            f"--alpha-hat must be a positive number, 'auto' or 'omega', got {value!r}"
+            "--alpha-hat must be a positive number, 'auto', 'auto_<number>' or 'omega', "
+            f"got {value!r}"
         ) from None
     if not math.isfinite(a) or not 0 < a <= MAX_WEIGHT:
         raise RQError(
-            f"--alpha-hat must be a number in (0, {MAX_WEIGHT:g}] or 'auto', got {value!r}"
+            f"--alpha-hat must be a number in (0, {MAX_WEIGHT:g}], 'auto', 'auto_<number>' or "
+            f"'omega', got {value!r}"
         )
-    return a
+    return f"auto_{a:g}" if learned else a
 
 
 def parse_omega_prime(value: Any) -> float | str:

@@ -130,7 +130,10 @@ def alpha_hat_flag(value: str | None):
     """--alpha-hat: a number, 'auto', 'omega' or SB3's 'auto_<init>' (checked by the library)."""
     if isinstance(value, str) and value.startswith("auto_"):
         return value
-    return number_or_word(value, "--alpha-hat", ("auto", "omega"))
+    try:
+        return number_or_word(value, "--alpha-hat", ("auto", "omega"))
+    except RQError as err:
+        raise RQError(f"{err} (or SB3's 'auto_<number>')") from None
 
 
 def _usage_exceptions() -> tuple[tuple[type, ...], tuple[type, ...]]:
