@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/big_tasks.py --task hopper --prior priors/hopper/sac.zip \
         --timesteps 100000 --eval-every 5000 --curve-episodes 10 [--methods residual,greedy,full]
-        [--parallel 2] [--episodes 200] [--tag NAME]
+        [--parallel 2] [--episodes 200] [--tag NAME] [--hp key=value] [--hp METHOD:key=value]
 
 Every method trains with ``rq customize`` (the same hyperparameters and budget; omega' and
 alpha_hat from ``residual.yml``), records ``eval_curve.csv`` (deterministic evaluations on
@@ -47,6 +47,19 @@ PAPER = {  # appendix Table 7 (RL prior rows): total, basic, metric
 }
 
 
+def _hp_for(hps: list[str], method: str) -> list[str]:
+    """The --hp entries that apply to ``method``: plain ``key=value`` ones and ``method:key=value``."""
+    out = []
+    for h in hps:
+        key = h.split("=", 1)[0]
+        if ":" in key:
+            only, h = h.split(":", 1)
+            if only != method:
+                continue
+        out.append(h)
+    return out
+
+
 def unit(args) -> None:
     """One method: customize with an eval curve, then the 200-episode evaluation."""
     from rqcli.customization import customize
@@ -67,7 +80,7 @@ def unit(args) -> None:
             progress=False,
             eval_every=args.eval_every,
             eval_curve_episodes=args.curve_episodes,
-            hp=list(args.hp) or None,
+            hp=_hp_for(args.hp, args.method) or None,
         )
         atomic_write_json(run / "bench_train.json", {"wall_s": time.time() - t0})
     result = evaluate(run / "model.zip", args.task, addon=args.addon, episodes=args.episodes)
@@ -88,7 +101,10 @@ def main() -> None:
     ap.add_argument("--parallel", type=int, default=2)
     ap.add_argument("--tag", default="")
     ap.add_argument(
-        "--hp", action="append", default=[], help="key=value for customize (repeatable)"
+        "--hp",
+        action="append",
+        default=[],
+        help="key=value for customize (repeatable); METHOD:key=value for one method only",
     )
     ap.add_argument("--unit", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--method", default=None, help=argparse.SUPPRESS)

@@ -20,4 +20,11 @@ front = sweep(
     full=False,
     hp={"learning_starts": 50} if STEPS < 5000 else None,
 )
-print("knee at omega' =", front["knee"], "; files:", ", ".join(front["files"].values()))
+print(
+    "knee at omega' =",
+    front["knee"],
+    "; best with the task kept:",
+    front["best_kept"],
+    "; files:",
+    ", ".join(front["files"].values()),
+)

@@ -6,7 +6,10 @@ per step (``addon_return / length``: the add-on's rate, comparable across episod
 seeds: the mean and a 95 % percentile-bootstrap interval of the mean (rliable's estimator for
 one task: resample the seeds). The knee is the Pareto point (no other point better on both axes)
 farthest from the chord between the two ends of the front (Kneedle, on axes scaled to [0, 1]):
-past it, more add-on costs more basic return per unit than before it.
+past it, more add-on costs more basic return per unit than before it. The knee is geometry and
+can land on a point that lost the task; the point to pick is ``best_kept``: the most add-on per
+step among the points that kept the task in every seed (success and basic return within
+rq customize's "kept the task?" thresholds of the prior's).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from rqcli.io_utils import atomic_output
+from rqcli.task_kept import BASIC_DROP, SUCCESS_DROP
 
 CONFIDENCE = 0.95
 REPS = 2000
@@ -89,6 +93,35 @@ def pareto_front(rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
     return sorted(kept, key=lambda r: xy(r)[0])
 
 
+def kept_in_every_seed(row: Mapping[str, Any], prior: Mapping[str, Any]) -> bool:
+    """The point's worst seed keeps the task: success at most SUCCESS_DROP below the prior's
+    and basic return at most BASIC_DROP x |prior's| below it (rq customize's warning lines)."""
+    worst = row.get("worst") or {}
+    if worst.get("basic_return") is None:
+        return False
+    basic = prior["basic_return"]
+    if basic is not None and worst["basic_return"] < basic - BASIC_DROP * abs(basic):
+        return False
+    if prior.get("success") is not None:
+        return (
+            worst.get("success") is not None and worst["success"] >= prior["success"] - SUCCESS_DROP
+        )
+    return True
+
+
+def best_kept(rows: Sequence[Mapping[str, Any]], prior: Mapping[str, Any] | None) -> float | None:
+    """omega' of the point with the most add-on per step (mean over seeds) among those that kept
+    the task in every seed; None without a prior or when no point kept it."""
+    if prior is None:
+        return None
+    kept = [
+        r for r in rows if r["addon_per_step"]["mean"] is not None and kept_in_every_seed(r, prior)
+    ]
+    if not kept:
+        return None
+    return max(kept, key=lambda r: r["addon_per_step"]["mean"])["omega_prime"]
+
+
 def build_front(
     points: Sequence[Mapping[str, Any]],
     prior: Mapping[str, Any] | None,
@@ -111,8 +144,13 @@ def build_front(
         }
         for key in ("basic_return", "success", "addon_return", "addon_per_step"):
             row[key] = mean_interval([v[key] for v in vals if v[key] is not None])
+        row["worst"] = {  # the worst seed: what "kept the task in every seed" is judged on
+            key: min((v[key] for v in vals if v[key] is not None), default=None)
+            for key in ("basic_return", "success")
+        }
         rows.append(row)
     out: dict[str, Any] = {"confidence": CONFIDENCE, "points": rows, "knee": None}
+    out["best_kept"] = best_kept(rows, point_values(prior) if prior is not None else None)
     front = pareto_front(rows)
     out["pareto"] = [r["omega_prime"] for r in front]
     k = knee_index(
@@ -155,6 +193,8 @@ def front_markdown(front: Mapping[str, Any], title: str, settings_lines: Sequenc
         )
     for r in front["points"]:
         knee = " **(knee)**" if front.get("knee") == r["omega_prime"] else ""
+        if front.get("best_kept") == r["omega_prime"]:
+            knee += " **(best, task kept)**"
         label = f"{r['omega_prime']:.4g}" + (f" ({r['label']})" if r.get("label") else "") + knee
         lines.append(
             f"| {label} | {r['alpha_hat']} | {len(r['seeds'])} | {_fmt(r['success'], 3, pct=True)} | "
@@ -171,7 +211,11 @@ def front_markdown(front: Mapping[str, Any], title: str, settings_lines: Sequenc
         f"Mean over seeds [{int(100 * front['confidence'])} % percentile-bootstrap interval over "
         "seeds]. Add-on per step = add-on return / episode length. The knee: among the points no "
         "other point beats on both axes, the one farthest from the chord between the two ends "
-        "(axes scaled to [0, 1]).",
+        "(axes scaled to [0, 1]). Best, task kept: the most add-on per step among the points "
+        f"whose every seed kept success within {100 * SUCCESS_DROP:.0f} points and basic return "
+        f"within {100 * BASIC_DROP:.0f} % of the prior's"
+        + ("" if front.get("best_kept") is not None else " (none did)")
+        + ".",
     ]
     return "\n".join(lines) + "\n"
 
@@ -219,40 +263,30 @@ def front_plot(front: Mapping[str, Any], path: str | Path, title: str) -> Path:
             xytext=(6, 6),
             fontsize=8,
         )
-    if front.get("knee") is not None:
-        k = next(r for r in rows if r["omega_prime"] == front["knee"])
-        ax.scatter(
-            [k["addon_per_step"]["mean"]],
-            [k["basic_return"]["mean"]],
-            s=260,
-            facecolors="none",
-            edgecolors="#d62728",
-            lw=2,
-            zorder=3,
-            label="knee",
-        )
+    # (x, y, marker style, legend label) of each marked point; each drawn only when present
+    marks = []
+    for key, style, label in (
+        ("knee", dict(s=260, facecolors="none", edgecolors="#d62728", lw=2), "knee"),
+        (
+            "best_kept",
+            dict(marker="D", s=120, facecolors="none", edgecolors="#9467bd", lw=2),
+            "best, task kept (every seed)",
+        ),
+    ):
+        if front.get(key) is not None:
+            r = next(r for r in rows if r["omega_prime"] == front[key])
+            marks.append((r["addon_per_step"]["mean"], r["basic_return"]["mean"], style, label))
     prior = front.get("prior")
     if prior and prior.get("addon_per_step") is not None:
-        ax.scatter(
-            [prior["addon_per_step"]],
-            [prior["basic_return"]],
-            marker="*",
-            s=180,
-            color="black",
-            zorder=3,
-            label="prior",
-        )
+        style = dict(marker="*", s=180, color="black")
+        marks.append((prior["addon_per_step"], prior["basic_return"], style, "prior"))
     full = front.get("full")
     if full and full["addon_per_step"]["mean"] is not None:
-        ax.scatter(
-            [full["addon_per_step"]["mean"]],
-            [full["basic_return"]["mean"]],
-            marker="s",
-            s=70,
-            color="#2ca02c",
-            zorder=3,
-            label="RL full (r + r_R)",
-        )
+        style = dict(marker="s", s=70, color="#2ca02c")
+        xy = (full["addon_per_step"]["mean"], full["basic_return"]["mean"])
+        marks.append((*xy, style, "RL full (r + r_R)"))
+    for x, y, style, label in marks:
+        ax.scatter([x], [y], zorder=3, label=label, **style)
     ax.set_xlabel("add-on reward per step (higher: more customized)")
     ax.set_ylabel("basic return per episode")
     ax.set_title(title, fontsize=10)

@@ -11,7 +11,7 @@ import pytest
 
 from rqcli.errors import RQError
 from rqcli.sweep import parse_grid, sweep
-from rqcli.sweep_report import build_front, knee_index, mean_interval
+from rqcli.sweep_report import build_front, front_markdown, knee_index, mean_interval
 
 REPO = Path(__file__).resolve().parents[1]
 ADDON = REPO / "rewards" / "cartpole_center.yaml"
@@ -117,3 +117,38 @@ def test_sweep_cli_bad_input_is_one_line(prior_run):
     assert proc.returncode == 2
     assert "must be a finite number > 0" in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_best_kept_is_the_most_addon_that_kept_the_task_in_every_seed():
+    def summ(basic, success, addon):
+        return {
+            "basic_return": {"mean": basic},
+            "success_rate": success,
+            "addon_return": {"mean": addon},
+            "length": {"mean": 100.0},
+        }
+
+    prior = summ(100.0, 1.0, -50.0)
+    seeds = {  # omega' -> per-seed (basic, success, add-on)
+        0.01: [(20.0, 0.3, 0.0), (99.0, 1.0, -5.0)],  # most add-on, one seed lost the task
+        0.03: [(97.0, 0.98, -30.0), (96.0, 0.97, -32.0)],  # kept in both seeds
+        0.1: [(99.0, 1.0, -45.0), (100.0, 1.0, -46.0)],  # kept, less add-on
+        0.3: [(99.0, 1.0, -40.0), (90.0, 1.0, -40.0)],  # basic 10 % down in one seed
+    }
+    points = [
+        {"omega_prime": w, "alpha_hat": w, "seed": s, "summary": summ(*v)}
+        for w, runs in seeds.items()
+        for s, v in enumerate(runs)
+    ]
+    front = build_front(points, prior=prior)
+    assert front["best_kept"] == 0.03
+    assert front["points"][0]["worst"] == {"basic_return": 20.0, "success": 0.3}
+    text = front_markdown(front, "t", [])
+    marked = [line for line in text.splitlines() if "(best, task kept)" in line]
+    assert len(marked) == 1 and marked[0].startswith("| 0.03 ") and "within 5 points" in text
+    # nothing kept: no pick, and the report says so
+    lost = [p for p in points if p["omega_prime"] == 0.01]
+    front = build_front(lost, prior=prior)
+    assert front["best_kept"] is None
+    assert "(none did)" in front_markdown(front, "t", [])
+    assert build_front(points, prior=None)["best_kept"] is None
