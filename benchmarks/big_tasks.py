@@ -222,7 +222,8 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
         "",
         f"Prior `{args.prior}`; add-on `{args.addon}`; every method {args.timesteps} env "
         f"steps, seed {args.seed}; {args.episodes} deterministic evaluation episodes (seeded "
-        "1000000 + i, the prior's the same). This 2-core CPU machine, two units at a time.",
+        "1000000 + i, the prior's the same). This 2-core CPU machine, "
+        f"{args.parallel} unit(s) at a time, one core each.",
         "",
         f"| policy | success | basic return | {metric} | add-on return | total return | train wall time |",
         "|---|---|---|---|---|---|---|",
