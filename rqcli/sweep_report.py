@@ -150,7 +150,9 @@ def build_front(
         }
         rows.append(row)
     out: dict[str, Any] = {"confidence": CONFIDENCE, "points": rows, "knee": None}
-    out["best_kept"] = best_kept(rows, point_values(prior) if prior is not None else None)
+    if prior is not None:
+        out["prior"] = point_values(prior)
+    out["best_kept"] = best_kept(rows, out.get("prior"))
     front = pareto_front(rows)
     out["pareto"] = [r["omega_prime"] for r in front]
     k = knee_index(
@@ -158,8 +160,6 @@ def build_front(
     )
     if k is not None:
         out["knee"] = front[k]["omega_prime"]
-    if prior is not None:
-        out["prior"] = point_values(prior)
     if full:
         vals = [point_values(s) for s in full]
         out["full"] = {
@@ -192,10 +192,10 @@ def front_markdown(front: Mapping[str, Any], title: str, settings_lines: Sequenc
             f"{prior['basic_return']:.4g} | {prior['addon_per_step']:.4g} | {prior['addon_return']:.4g} |"
         )
     for r in front["points"]:
-        knee = " **(knee)**" if front.get("knee") == r["omega_prime"] else ""
+        marks = " **(knee)**" if front.get("knee") == r["omega_prime"] else ""
         if front.get("best_kept") == r["omega_prime"]:
-            knee += " **(best, task kept)**"
-        label = f"{r['omega_prime']:.4g}" + (f" ({r['label']})" if r.get("label") else "") + knee
+            marks += " **(best, task kept)**"
+        label = f"{r['omega_prime']:.4g}" + (f" ({r['label']})" if r.get("label") else "") + marks
         lines.append(
             f"| {label} | {r['alpha_hat']} | {len(r['seeds'])} | {_fmt(r['success'], 3, pct=True)} | "
             f"{_fmt(r['basic_return'], 4)} | {_fmt(r['addon_per_step'])} | {_fmt(r['addon_return'], 4)} |"
