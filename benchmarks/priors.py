@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
 from common import RESULTS, RUNS, fmt, load_json, pct
 
@@ -190,8 +191,60 @@ def write_markdown(results) -> None:
                 f"\n{name}: demonstrations {d['episodes']} episodes / {d['transitions']} transitions "
                 f"(mean basic return {d['mean_return']:.2f})."
             )
+    lines += shipped_table(RESULTS.parent.parent / "priors")
     atomic_write_text(RESULTS / "priors.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
+
+
+def shipped_table(priors_dir: Path) -> list[str]:
+    """The section of priors.md listing the shipped priors (``priors/<task>/<algo>.zip``), one
+    row per card ``<algo>.json`` next to its zip: budget, wall time and the 200-episode evaluation
+    the card records (cards written by ``ship_prior.py``; the older Hopper card names its
+    fields differently, read here as well)."""
+    lines = [
+        "",
+        "## Shipped priors (`priors/`)",
+        "",
+        "Each zip is policy-only (no optimizer state, no replay buffer) and loads through rq's safe "
+        "path; its card (`.json` beside it) has the command, periodic evaluations and notes. "
+        "Evaluation: 200 deterministic episodes, seeds 1000000 + i, the basic reward.",
+        "",
+        "| zip | env | steps trained / planned | train wall time | success | basic return | metric |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for card_path in sorted(priors_dir.glob("*/*.json")):
+        card = json.loads(card_path.read_text())
+        ev = card["evaluation"]
+        success = ev.get("success_rate", ev.get("survives_1000_steps"))
+        trained = card.get("trained_steps", card.get("trained_steps_at_least"))
+        planned = card.get("planned_steps") or "-"
+        wall = card.get("train_wall_time_s", card.get("wall_time_s"))
+        metric = next(
+            (
+                k
+                for k in ev
+                if k
+                not in {
+                    "episodes",
+                    "seeds",
+                    "success_rate",
+                    "survives_1000_steps",
+                    "basic_return",
+                    "addon_return",
+                    "wall_time_s",
+                    "total_return_r_plus_z",
+                }
+            ),
+            None,
+        )
+        mtxt = f"{metric} {ev[metric][0]:.3f} ± {ev[metric][1]:.3f}" if metric else "-"
+        basic = ev["basic_return"]
+        lines.append(
+            f"| `{card_path.with_suffix('.zip').relative_to(priors_dir.parent)}` | {card['env_id']} | "
+            f"{trained} / {planned} | {f'{wall:.0f} s' if wall else '-'} | {pct(success)} | "
+            f"{basic[0]:.2f} ± {basic[1]:.2f} | {mtxt} |"
+        )
+    return lines
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@ evaluation on the episodes ``rq eval`` uses).
     .venv/bin/python benchmarks/ship_prior.py RUN_DIR [--episodes 200] [--note TEXT]
 
 The zip is the run's ``best_model.zip`` (the best periodic evaluation) when there is one, else
-its ``model.zip``; it is loaded back through rq's safe path before it is written, and shipped
+its ``model.zip`` (``--model final``: always ``model.zip``); it is loaded back through rq's safe path before it is written, and shipped
 without its optimizers' running state (:func:`strip_optimizer_state`: about half the bytes).
 ``--strip ZIP [ZIP ...]`` does only that to zips already shipped.
 """
@@ -25,8 +25,9 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
-from common import ROOT
+from common import RESULTS, ROOT, load_json
 
+from priors import write_markdown
 from rqcli.evaluation import EVAL_SEED, evaluate
 from rqcli.io_utils import atomic_write_json
 from rqcli.serialization import load_model
@@ -69,6 +70,13 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--note", default="")
     ap.add_argument("--strip", type=Path, nargs="+", metavar="ZIP")
+    ap.add_argument(
+        "--model",
+        choices=("best", "final"),
+        default="best",
+        help="best: the run's best_model.zip where there is one; final: its model.zip "
+        "(for a run whose last model evaluates better than its best periodic checkpoint)",
+    )
     args = ap.parse_args()
     if args.strip:
         for path in args.strip:
@@ -80,7 +88,8 @@ def main() -> None:
     run = args.run
     config = yaml.safe_load((run / "config.yaml").read_text())
     task, algo = get_task(config["task"]), config["algo"]
-    source = run / "best_model.zip" if (run / "best_model.zip").exists() else run / "model.zip"
+    best = run / "best_model.zip"
+    source = best if args.model == "best" and best.exists() else run / "model.zip"
     model = load_model(source, task)  # the safe path: refuses anything it cannot read as data
     evals = {}
     npz = run / "eval" / "evaluations.npz"
@@ -108,10 +117,13 @@ def main() -> None:
         if (run / "command.txt").exists()
         else None,
         "planned_steps": config.get("timesteps"),
-        "trained_steps_at_least": max((int(k) for k in evals), default=None),
+        "trained_steps_at_least": max((int(k) for k in evals), default=None)
+        if source.name == "best_model.zip"
+        else config.get("timesteps"),
         "this_zip": f"{source.name} of the run"
         + (" (the best periodic evaluation)" if source.name == "best_model.zip" else ""),
         "periodic_evaluations": evals,
+        "train_wall_time_s": _run_wall_time(run),
         "note": args.note,
         "evaluation": {
             "episodes": args.episodes,
@@ -125,6 +137,13 @@ def main() -> None:
     }
     atomic_write_json(out_dir / f"{algo}.json", card)
     print(json.dumps(card["evaluation"], indent=2))
+    write_markdown(load_json(RESULTS / "priors.json", {}))  # priors.md lists the shipped zips
+
+
+def _run_wall_time(run: Path) -> float | None:
+    """The run's training wall time as its metrics.json records it (None if it has none)."""
+    metrics = load_json(run / "metrics.json", {})
+    return metrics.get("train_wall_time_s")
 
 
 if __name__ == "__main__":
