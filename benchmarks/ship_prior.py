@@ -57,6 +57,7 @@ def strip_optimizer_state(path: Path) -> tuple[int, int]:
                     torch.save({"state": {}, "param_groups": state["param_groups"]}, buf)
                     raw = buf.getvalue()
                 dst.writestr(info, raw)
+        os.chmod(tmp, 0o644)  # mkstemp makes it 0600; a shipped zip is for everyone to read
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
