@@ -199,8 +199,7 @@ def write_markdown(results) -> None:
 def shipped_table(priors_dir: Path) -> list[str]:
     """The section of priors.md listing the shipped priors (``priors/<task>/<algo>.zip``), one
     row per card ``<algo>.json`` next to its zip: budget, wall time and the 200-episode evaluation
-    the card records (cards written by ``ship_prior.py``; the older Hopper card names its
-    fields differently, read here as well)."""
+    the card records (cards written by ``ship_prior.py``; the metric is the task's first)."""
     lines = [
         "",
         "## Shipped priors (`priors/`)",
@@ -214,35 +213,14 @@ def shipped_table(priors_dir: Path) -> list[str]:
     ]
     for card_path in sorted(priors_dir.glob("*/*.json")):
         card = json.loads(card_path.read_text())
-        ev = card["evaluation"]
-        success = ev.get("success_rate", ev.get("survives_1000_steps"))
-        trained = card.get("trained_steps", card.get("trained_steps_at_least"))
-        planned = card.get("planned_steps") or "-"
-        wall = card.get("train_wall_time_s", card.get("wall_time_s"))
-        metric = next(
-            (
-                k
-                for k in ev
-                if k
-                not in {
-                    "episodes",
-                    "seeds",
-                    "success_rate",
-                    "survives_1000_steps",
-                    "basic_return",
-                    "addon_return",
-                    "wall_time_s",
-                    "total_return_r_plus_z",
-                }
-            ),
-            None,
-        )
-        mtxt = f"{metric} {ev[metric][0]:.3f} ± {ev[metric][1]:.3f}" if metric else "-"
-        basic = ev["basic_return"]
+        ev, metric = card["evaluation"], get_task(card["task"]).metrics[0].name
+        wall = card.get("train_wall_time_s")
+        zip_path = card_path.with_suffix(".zip").relative_to(priors_dir.parent)
         lines.append(
-            f"| `{card_path.with_suffix('.zip').relative_to(priors_dir.parent)}` | {card['env_id']} | "
-            f"{trained} / {planned} | {f'{wall:.0f} s' if wall else '-'} | {pct(success)} | "
-            f"{basic[0]:.2f} ± {basic[1]:.2f} | {mtxt} |"
+            f"| `{zip_path}` | {card['env_id']} | {card['trained_steps_at_least']} / "
+            f"{card.get('planned_steps') or '-'} | {f'{wall:.0f} s' if wall else '-'} | "
+            f"{pct(ev['success_rate'])} | {ev['basic_return'][0]:.2f} ± {ev['basic_return'][1]:.2f} | "
+            f"{metric} {ev[metric][0]:.3f} ± {ev[metric][1]:.3f} |"
         )
     return lines
 

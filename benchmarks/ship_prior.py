@@ -5,7 +5,8 @@ evaluation on the episodes ``rq eval`` uses).
     .venv/bin/python benchmarks/ship_prior.py RUN_DIR [--episodes 200] [--note TEXT]
 
 The zip is the run's ``best_model.zip`` (the best periodic evaluation) when there is one, else
-its ``model.zip`` (``--model final``: always ``model.zip``); it is loaded back through rq's safe path before it is written, and shipped
+its ``model.zip`` (``--model final``: always ``model.zip``); it is loaded back through rq's
+safe path before it is written, and shipped
 without its optimizers' running state (:func:`strip_optimizer_state`: about half the bytes).
 ``--strip ZIP [ZIP ...]`` does only that to zips already shipped.
 """
@@ -124,7 +125,7 @@ def main() -> None:
         "this_zip": f"{source.name} of the run"
         + (" (the best periodic evaluation)" if source.name == "best_model.zip" else ""),
         "periodic_evaluations": evals,
-        "train_wall_time_s": _run_wall_time(run),
+        "train_wall_time_s": load_json(run / "metrics.json", {}).get("train_wall_time_s"),
         "note": args.note,
         "evaluation": {
             "episodes": args.episodes,
@@ -139,12 +140,6 @@ def main() -> None:
     atomic_write_json(out_dir / f"{algo}.json", card)
     print(json.dumps(card["evaluation"], indent=2))
     write_markdown(load_json(RESULTS / "priors.json", {}))  # priors.md lists the shipped zips
-
-
-def _run_wall_time(run: Path) -> float | None:
-    """The run's training wall time as its metrics.json records it (None if it has none)."""
-    metrics = load_json(run / "metrics.json", {})
-    return metrics.get("train_wall_time_s")
 
 
 if __name__ == "__main__":
