@@ -327,7 +327,7 @@ def _plot(curves, metric, prior, root, name, args) -> None:
             ax.plot(xs, ys, marker="o", ms=3, label=m)
         base = prior.get("success_rate") if key == "success" else prior[key]["mean"]
         if base is not None:
-            ax.axhline(base, color="black", ls="--", lw=1, label="prior")
+            ax.axhline(base, color="black", ls="--", lw=1, label=f"prior, {args.episodes} episodes")
         if key == "success":
             ax.set_ylim(-0.02, 1.02)
         ax.set_xlabel("env steps")
@@ -335,7 +335,8 @@ def _plot(curves, metric, prior, root, name, args) -> None:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle(
-        f"{args.task}: deterministic evaluations on {args.curve_episodes} fixed episodes",
+        f"{args.task}: deterministic evaluations on {args.curve_episodes} fixed episodes (step 0: "
+        f"the prior on them); dashed: the prior on the {args.episodes} evaluation episodes",
         fontsize=10,
     )
     fig.tight_layout()

@@ -227,4 +227,3 @@ def shipped_table(priors_dir: Path) -> list[str]:
 
 if __name__ == "__main__":
     main()
-    json.dumps({})
