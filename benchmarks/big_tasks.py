@@ -44,6 +44,18 @@ PAPER = {  # appendix Table 7 (RL prior rows): total, basic, metric
         "residual": (4798.23, 3428.70, 1.37),
         "full": (4698.78, 3242.15, 1.46),
     },
+    "ant": {  # metric: mean v_y; RL full is listed in the IL block of the table
+        "prior": (5586.71, 5527.94, 0.06),
+        "greedy": (6373.46, 2528.59, 3.86),
+        "residual": (6913.15, 3080.87, 3.86),
+        "full": (6642.35, 3546.07, 3.27),
+    },
+    "humanoid": {
+        "prior": (5514.65, 5472.68, 0.04),
+        "greedy": (6209.65, 4513.35, 1.74),
+        "residual": (6126.81, 5363.79, 0.76),
+        "full": (5771.79, 5403.25, 0.37),
+    },
 }
 
 
@@ -238,7 +250,7 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
     if args.task in PAPER:
         lines += [
             "",
-            "Appendix Table 7 (1e6 steps): total / basic / metric",
+            "Appendix Table 7 (RL prior rows, 200 episodes): total / basic / metric",
             "",
             "| policy | total | basic | metric |",
             "|---|---|---|---|",

@@ -39,6 +39,8 @@ PRIOR_ALGO = {
     "ant": "sac",
     "humanoid": "sac",
 }
+# the paper's budgets (Table 2, docs/tasks.md); the appendix states none for MuJoCo: those
+# three are rl_zoo3's SAC budgets, marked "rl_zoo3" in the report
 PAPER_STEPS = {
     "cartpole": 100_000,
     "mountaincar": 100_000,
@@ -293,8 +295,8 @@ def main() -> None:
     lines = [
         f"# Reproduction: {task.name} ({args.budget} budget{', ' + args.tag if args.tag else ''})",
         "",
-        f"Budget used: {steps} env steps for every trained method (paper: "
-        f"{PAPER_STEPS[task.name]}), seeds {seeds}, {args.episodes} evaluation episodes, "
+        f"Budget used: {steps} env steps for every trained method ("
+        f"{'rl_zoo3' if task.family == 'mujoco' else 'paper'}: {PAPER_STEPS[task.name]}), seeds {seeds}, {args.episodes} evaluation episodes, "
         f"methods {args.methods or 'prior, residual, greedy, full (RL prior only)'}. "
         "This 2-core CPU machine.",
         "",
