@@ -28,6 +28,7 @@ from rqcli.checkpoints import (
 from rqcli.checks import check_count, check_seed
 from rqcli.config import algo_kwargs, resolve_hyperparams, schedule_specs, yaml_safe
 from rqcli.errors import RQError
+from rqcli.periodic_eval import PeriodicEval
 from rqcli.replay_store import BUFFER_FILE, load_replay_buffer
 from rqcli.runs import (
     CHECKPOINTS,
@@ -105,7 +106,7 @@ def build_callbacks(
 ):
     """Channel logging, progress, the divergence guard, Ctrl-C at a rollout's start,
     checkpoints and periodic evaluation (in the order SB3 calls them)."""
-    from stable_baselines3.common.callbacks import CallbackList, EvalCallback
+    from stable_baselines3.common.callbacks import CallbackList
 
     logger_cb = ChannelLogger(curve=curve)
     guard = DivergenceGuard(DIVERGENCE_CHECK_EVERY)
@@ -117,7 +118,7 @@ def build_callbacks(
         cbs.append(Checkpointer(run_dir, checkpoint_every, logger_cb, guard=guard))
     if eval_env is not None and eval_freq:
         cbs.append(
-            EvalCallback(
+            PeriodicEval(  # SB3's EvalCallback, continued across --resume
                 eval_env,
                 n_eval_episodes=eval_episodes,
                 eval_freq=eval_freq,

@@ -287,6 +287,28 @@ def test_extending_needs_a_checkpoint_of_the_final_model(tmp_path):
         resume(out, progress=False, extra_timesteps=100)
 
 
+def test_a_resumed_run_continues_its_periodic_evaluations(tmp_path):
+    """eval/evaluations.npz keeps the evaluations from before the resume, the schedule stays on
+    the run's grid (multiples of eval_freq), and best_model.zip is replaced only by a better
+    evaluation (SB3's EvalCallback alone: [400, 500], and the first new evaluation replaces it)."""
+    out = tmp_path / "run"
+    hp = [*HP, "eval_freq=100"]
+    train_prior("cartpole", "soft-dqn", timesteps=300, out=out, checkpoint_every=100,
+                eval_episodes=0, progress=False, hp=hp)  # fmt: skip
+    npz = out / "eval" / "evaluations.npz"
+    with np.load(npz, allow_pickle=False) as d:
+        assert d["timesteps"].tolist() == [100, 200, 300]
+        data = {k: d[k].copy() for k in d.files}
+    data["results"][0] = 1e9  # a best no later evaluation can reach
+    np.savez(npz, **data)
+    best = (out / "best_model.zip").read_bytes()
+    resume(out, progress=False, extra_timesteps=200, eval_episodes=0)
+    with np.load(npz, allow_pickle=False) as d:
+        assert d["timesteps"].tolist() == [100, 200, 300, 400, 500]
+        np.testing.assert_array_equal(d["results"][:3], data["results"])
+    assert (out / "best_model.zip").read_bytes() == best
+
+
 @pytest.fixture
 def interrupted_run(finished, tmp_path):
     """A copy of ``finished`` as if killed after its last checkpoint (no model.zip)."""
