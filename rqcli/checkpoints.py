@@ -89,7 +89,10 @@ class DivergenceGuard(BaseCallback):
         self._last = 0
 
     def _on_training_start(self) -> None:
-        self._last = self.num_timesteps
+        self._last, self._start = self.num_timesteps, time.time()
+
+    def wall_time_s(self) -> float:
+        return self.wall_before + time.time() - self._start
 
     def _on_rollout_start(self) -> None:
         full = self.num_timesteps - self._last >= self.every
@@ -159,8 +162,12 @@ class Checkpointer(BaseCallback):
         every: int,
         channel_logger: ChannelLogger,
         guard: DivergenceGuard | None = None,
+        wall_before: float = 0.0,
     ):
         super().__init__()
+        # training seconds of the run before this process (a resumed run's checkpoint records
+        # them), so a checkpoint's train_wall_time_s is the run's, not the segment's
+        self.wall_before, self._start = float(wall_before), time.time()
         self.dir, self.every, self.channel_logger = (
             Path(run_dir) / CHECKPOINTS,
             int(every),
@@ -170,7 +177,10 @@ class Checkpointer(BaseCallback):
         self._last = 0
 
     def _on_training_start(self) -> None:
-        self._last = self.num_timesteps
+        self._last, self._start = self.num_timesteps, time.time()
+
+    def wall_time_s(self) -> float:
+        return self.wall_before + time.time() - self._start
 
     def _on_step(self) -> bool:
         return True
@@ -187,7 +197,7 @@ class Checkpointer(BaseCallback):
         if (self.guard.check() if self.guard else nonfinite(self.model)) is not None:
             return False
         self._last = self.num_timesteps
-        save_checkpoint(self.model, self.dir, self.channel_logger.curve)
+        save_checkpoint(self.model, self.dir, self.channel_logger.curve, self.wall_time_s())
         return True
 
 
@@ -204,10 +214,13 @@ def buffer_state(model) -> dict[str, Any] | None:
     }
 
 
-def save_checkpoint(model, ckpt_dir: Path, curve: list[dict]) -> None:
+def save_checkpoint(
+    model, ckpt_dir: Path, curve: list[dict], wall_time_s: float | None = None
+) -> None:
     """``model.zip``, ``replay_buffer.npz``, ``learning_curve.csv`` and ``state.json``
-    (``num_timesteps`` and :func:`buffer_state`), written into a new directory that replaces
-    ``ckpt_dir`` as a whole, so model and buffer always come from the same step."""
+    (``num_timesteps``, :func:`buffer_state` and the run's training seconds so far), written
+    into a new directory that replaces ``ckpt_dir`` as a whole, so model and buffer always come
+    from the same step."""
     with atomic_dir(ckpt_dir) as tmp:
         model.save(tmp / "model.zip")
         if getattr(model, "replay_buffer", None) is not None:
@@ -217,6 +230,7 @@ def save_checkpoint(model, ckpt_dir: Path, curve: list[dict]) -> None:
             "num_timesteps": int(model.num_timesteps),
             "replay_buffer": buffer_state(model),
             "time": time.time(),
+            "train_wall_time_s": None if wall_time_s is None else round(wall_time_s, 2),
         }
         atomic_write_json(tmp / "state.json", state)
 
@@ -278,14 +292,19 @@ def _buffer_consistent(model) -> bool:
 
 
 def interrupted(
-    model, run_dir: Path, curve: list[dict], guard: DivergenceGuard, at_once: bool
+    model,
+    run_dir: Path,
+    curve: list[dict],
+    guard: DivergenceGuard,
+    at_once: bool,
+    wall_time_s: float | None = None,
 ) -> TrainingInterrupted:
     """Save the checkpoint of a run stopped by Ctrl-C, unless its model is not finite or it
     stopped in the middle of a step (``at_once`` with the buffer one transition behind): then
     the last checkpoint stands. The exception to raise says which."""
     ckpt, steps = Path(run_dir) / CHECKPOINTS, model.num_timesteps
     if guard.check() is None and (not at_once or _buffer_consistent(model)):
-        save_checkpoint(model, ckpt, curve)
+        save_checkpoint(model, ckpt, curve, wall_time_s)
         return TrainingInterrupted(
             f"interrupted at {steps} steps; checkpoint saved, continue with --resume {run_dir}"
         )

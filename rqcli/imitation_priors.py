@@ -42,7 +42,7 @@ from rqcli.errors import RQError
 from rqcli.runs import new_run_dir, save_model_atomic, write_metrics, write_run_files
 from rqcli.serialization import detect_algo, load_model, read_zip_data
 from rqcli.tasks import Task, get_task
-from rqcli.training import RunResult, algo_class, check_timesteps, final_evaluation
+from rqcli.training import RunResult, check_timesteps, final_evaluation
 
 GEN_FAMILIES = {
     "soft-dqn": "soft-dqn",
@@ -186,6 +186,8 @@ def train_gail(
         if expert is None:
             raise RQError("with --demos, say which generator to use: --gen-algo soft-dqn|sac|ppo")
         gen_algo = GEN_FAMILIES.get(detect_algo(read_zip_data(expert)), "ppo")
+    from rqcli.algos import algo_class
+
     cls = algo_class(gen_algo)
     gen_hp = resolve_hyperparams(gen_algo, task.name)
     if gen_algo == "sac" and gen_hp.get("use_sde"):

@@ -48,9 +48,6 @@ from rqcli.runs import (
 from rqcli.runtime import configure_torch, resolve_device
 from rqcli.tasks import Task, get_task
 
-RL_ALGOS = ("soft-dqn", "dqn", "ppo", "a2c", "sac", "td3")
-DISCRETE_ONLY = {"soft-dqn", "dqn"}
-CONTINUOUS_ONLY = {"sac", "td3"}
 DIVERGENCE_CHECK_EVERY = 1000  # env steps between checks of losses and parameters
 
 
@@ -60,29 +57,6 @@ class RunResult:
     model_path: Path
     metrics: dict[str, Any]
     wall_time_s: float
-
-
-def check_algo_fits(algo: str, task: Task) -> None:
-    _, act_space = task.spaces()
-    discrete = isinstance(act_space, gym.spaces.Discrete)
-    if algo in DISCRETE_ONLY and not discrete:
-        raise RQError(
-            f"{algo} needs discrete actions, but task '{task.name}' has {act_space}; use sac, td3 or ppo"
-        )
-    if algo in CONTINUOUS_ONLY and discrete:
-        raise RQError(
-            f"{algo} needs continuous actions, but task '{task.name}' has {act_space}; use soft-dqn, dqn or ppo"
-        )
-
-
-def algo_class(algo: str):
-    from rqcli.algos import ALGOS as classes
-
-    if algo not in classes:
-        raise RQError(
-            f"unknown algorithm '{algo}'; choose one of {', '.join(RL_ALGOS)} (or --method gail/bc)"
-        )
-    return classes[algo]
 
 
 def check_timesteps(timesteps: int | None, checkpoint_every: int | None = None) -> None:
@@ -103,6 +77,7 @@ def build_callbacks(
     eval_env=None,
     eval_freq: int | None = None,
     eval_episodes: int = 10,
+    wall_before: float = 0.0,
 ):
     """Channel logging, progress, the divergence guard, Ctrl-C at a rollout's start,
     checkpoints and periodic evaluation (in the order SB3 calls them)."""
@@ -115,7 +90,9 @@ def build_callbacks(
         cbs.append(RichProgress(total, description, logger_cb, channel=channel))
     cbs += [guard, SafeInterrupt()]
     if checkpoint_every:
-        cbs.append(Checkpointer(run_dir, checkpoint_every, logger_cb, guard=guard))
+        cbs.append(
+            Checkpointer(run_dir, checkpoint_every, logger_cb, guard=guard, wall_before=wall_before)
+        )
     if eval_env is not None and eval_freq:
         cbs.append(
             PeriodicEval(  # SB3's EvalCallback, continued across --resume
@@ -165,6 +142,8 @@ def train_prior(
     eval_episodes = check_count(eval_episodes, "--eval-episodes", minimum=0)
     device = resolve_device(device)
     task = get_task(task) if isinstance(task, str) else task
+    from rqcli.algos import RL_ALGOS, algo_class, check_algo_fits
+
     cls = algo_class(algo)
     if algo not in RL_ALGOS:
         raise RQError(f"'{algo}' is not a prior algorithm; choose one of {', '.join(RL_ALGOS)}")
@@ -249,6 +228,7 @@ def _learn(
     channel: str,
     best_model: bool = True,
     extra_callbacks: list | None = None,
+    wall_before: float = 0.0,
 ) -> RunResult:
     """Train ``model`` to ``total`` steps in ``run_dir`` (locked), then write model.zip, the
     learning curve and metrics.json. Ctrl-C saves a checkpoint and raises TrainingInterrupted
@@ -276,6 +256,7 @@ def _learn(
             eval_env=eval_env,
             eval_freq=eval_freq,
             eval_episodes=5,
+            wall_before=wall_before,
         )
         callbacks.callbacks.extend(extra_callbacks or [])  # e.g. EvalCurve (rqcli/eval_curve.py)
         freq = getattr(model, "train_freq", None)
@@ -298,7 +279,8 @@ def _learn(
                 progress_bar=False,
             )
         except KeyboardInterrupt:
-            raise interrupted(model, run_dir, logger_cb.curve, guard, safe.at_once) from None
+            wall = wall_before + time.time() - start
+            raise interrupted(model, run_dir, logger_cb.curve, guard, safe.at_once, wall) from None
         except Exception:
             if guard.check() is None:  # e.g. sampling from NaN probabilities fails before a check
                 raise
@@ -318,7 +300,8 @@ def _learn(
             "algo": algo,
             "seed": seed,
             "timesteps": int(model.num_timesteps),
-            "train_wall_time_s": round(wall, 2),
+            # the run's, over every resumed segment (a resume reads it from the checkpoint)
+            "train_wall_time_s": round(wall_before + wall, 2),
             "train_episodes": len(logger_cb.curve),
             "eval": final_evaluation(model, task, addon=addon, episodes=eval_episodes)
             if eval_episodes
@@ -411,6 +394,7 @@ def resume(
             addon=addon_obj,
             channel=channel,
             best_model=config.get("kind") == "prior",
+            wall_before=float(state.get("train_wall_time_s") or 0.0),
         )
         if config.get("prior_scale"):
             result.metrics["prior_scale"] = config["prior_scale"]

@@ -290,7 +290,8 @@ def test_extending_needs_a_checkpoint_of_the_final_model(tmp_path):
 def test_a_resumed_run_continues_its_periodic_evaluations(tmp_path):
     """eval/evaluations.npz keeps the evaluations from before the resume, the schedule stays on
     the run's grid (multiples of eval_freq), and best_model.zip is replaced only by a better
-    evaluation (SB3's EvalCallback alone: [400, 500], and the first new evaluation replaces it)."""
+    evaluation (SB3's EvalCallback alone: [400, 500], and the first new evaluation replaces it);
+    metrics.json's train_wall_time_s counts the segments before the resume too."""
     out = tmp_path / "run"
     hp = [*HP, "eval_freq=100"]
     train_prior("cartpole", "soft-dqn", timesteps=300, out=out, checkpoint_every=100,
@@ -302,7 +303,13 @@ def test_a_resumed_run_continues_its_periodic_evaluations(tmp_path):
     data["results"][0] = 1e9  # a best no later evaluation can reach
     np.savez(npz, **data)
     best = (out / "best_model.zip").read_bytes()
-    resume(out, progress=False, extra_timesteps=200, eval_episodes=0)
+    state_path = out / "checkpoints" / "state.json"
+    state = json.loads(state_path.read_text())
+    assert 0 < state["train_wall_time_s"] < 120  # the first segment's seconds
+    state_path.write_text(json.dumps({**state, "train_wall_time_s": 1000.0}))  # as if 1000 s
+    result = resume(out, progress=False, extra_timesteps=200, eval_episodes=0)
+    # the run's training time over both segments, not only the resumed one's
+    assert 1000.0 < result.metrics["train_wall_time_s"] < 1000.0 + 120
     with np.load(npz, allow_pickle=False) as d:
         assert d["timesteps"].tolist() == [100, 200, 300, 400, 500]
         np.testing.assert_array_equal(d["results"][:3], data["results"])

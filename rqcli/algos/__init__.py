@@ -7,6 +7,7 @@ baselines. ``METHOD_ALGOS`` maps a customization method to its (discrete, contin
 
 from __future__ import annotations
 
+import gymnasium as gym
 from sb3_contrib import QRDQN, TQC
 from stable_baselines3 import A2C, DDPG, DQN, PPO, SAC, TD3
 
@@ -18,6 +19,8 @@ from rqcli.algos.prior_carrier import PriorCarrier
 from rqcli.algos.residual_dqn import ResidualSoftDQN
 from rqcli.algos.residual_sac import ResidualSAC
 from rqcli.algos.soft_dqn import SoftDQN
+from rqcli.errors import RQError
+from rqcli.tasks import Task
 
 ALGOS: dict[str, type] = {
     "dqn": DQN,
@@ -47,7 +50,37 @@ METHOD_ALGOS: dict[str, tuple[str, str]] = {  # method -> (discrete algo, contin
     "full": ("soft-dqn", "sac"),
 }
 
+# what ``rq train-prior`` trains (RL); the discrete-only and continuous-only among them
+RL_ALGOS = ("soft-dqn", "dqn", "ppo", "a2c", "sac", "td3")
+DISCRETE_ONLY = {"soft-dqn", "dqn"}
+CONTINUOUS_ONLY = {"sac", "td3"}
+
+
+def check_algo_fits(algo: str, task: Task) -> None:
+    _, act_space = task.spaces()
+    discrete = isinstance(act_space, gym.spaces.Discrete)
+    if algo in DISCRETE_ONLY and not discrete:
+        raise RQError(
+            f"{algo} needs discrete actions, but task '{task.name}' has {act_space}; use sac, td3 or ppo"
+        )
+    if algo in CONTINUOUS_ONLY and discrete:
+        raise RQError(
+            f"{algo} needs continuous actions, but task '{task.name}' has {act_space}; use soft-dqn, dqn or ppo"
+        )
+
+
+def algo_class(algo: str):
+    if algo not in ALGOS:
+        raise RQError(
+            f"unknown algorithm '{algo}'; choose one of {', '.join(RL_ALGOS)} (or --method gail/bc)"
+        )
+    return ALGOS[algo]
+
+
 __all__ = [
+    "RL_ALGOS",
+    "algo_class",
+    "check_algo_fits",
     "ALGOS",
     "METHOD_ALGOS",
     "GreedyDQN",
