@@ -187,6 +187,12 @@ def main() -> None:
     print(text)
 
 
+def _shown(path: str) -> str:
+    """``path`` relative to the repository when it lies inside it (the task's default add-on)."""
+    p = Path(path).resolve()
+    return str(p.relative_to(ROOT.parent)) if p.is_relative_to(ROOT.parent) else path
+
+
 def _curve(path: Path) -> list[dict]:
     from rqcli.runs import read_curve
 
@@ -232,7 +238,7 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
         + (f" --tag {args.tag}" if args.tag else "")
         + "`",
         "",
-        f"Prior `{args.prior}`; add-on `{args.addon}`; every method {args.timesteps} env "
+        f"Prior `{args.prior}`; add-on `{_shown(args.addon)}`; every method {args.timesteps} env "
         f"steps, seed {args.seed}; {args.episodes} deterministic evaluation episodes (seeded "
         "1000000 + i, the prior's the same). This 2-core CPU machine, "
         f"{args.parallel} unit(s) at a time, one core each.",
