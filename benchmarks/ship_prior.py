@@ -125,7 +125,9 @@ def main() -> None:
         "this_zip": f"{source.name} of the run"
         + (" (the best periodic evaluation)" if source.name == "best_model.zip" else ""),
         "periodic_evaluations": evals,
-        "train_wall_time_s": load_json(run / "metrics.json", {}).get("train_wall_time_s"),
+        # a finished run's metrics, else (stopped by hand) its checkpoint's record
+        "train_wall_time_s": load_json(run / "metrics.json", {}).get("train_wall_time_s")
+        or load_json(run / "checkpoints" / "state.json", {}).get("train_wall_time_s"),
         "note": args.note,
         "evaluation": {
             "episodes": args.episodes,
