@@ -68,6 +68,7 @@ def plot(curves: list[dict], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     fig, axes = plt.subplots(
         1, len(curves), figsize=(5.2 * len(curves), 3.8), dpi=110, squeeze=False
@@ -79,6 +80,7 @@ def plot(curves: list[dict], path: Path) -> None:
             s = np.asarray(c["std"])
             ax.fill_between(x, y - s, y + s, alpha=0.2, label="± std over the episodes")
         ax.set_title(c["label"], fontsize=9)
+        ax.xaxis.set_major_locator(MaxNLocator(5))  # long step counts: few ticks, no overlap
         ax.set_xlabel("env steps")
         ax.set_ylabel("evaluation return (basic reward)")
         ax.grid(alpha=0.3)
