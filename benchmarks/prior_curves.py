@@ -96,6 +96,11 @@ def main() -> None:
     ap.add_argument("sources", type=Path, nargs="+")
     ap.add_argument("--name", required=True)
     args = ap.parse_args()
+    for s in args.sources:
+        if not (s.is_dir() and (s / "eval" / "evaluations.npz").exists()) and s.suffix != ".json":
+            ap.error(f"{s}: give a run directory with eval/evaluations.npz or a card .json")
+        if not s.exists():
+            ap.error(f"{s} does not exist")
     curves = [read_curve(s) for s in args.sources]
     out = RESULTS / f"prior-curves-{args.name}.png"
     plot(curves, out)
