@@ -133,10 +133,13 @@ def train_prior(
     progress: bool = True,
     command: list[str] | None = None,
     device: str = "cpu",
+    init_from: str | Path | None = None,
 ) -> RunResult:
     """Train an RL prior on the basic reward; returns the run directory and final metrics.
 
-    ``device``: torch device of the networks (``cpu``, ``cuda[:N]``, ``mps``, ``auto``)."""
+    ``device``: torch device of the networks (``cpu``, ``cuda[:N]``, ``mps``, ``auto``).
+    ``init_from``: a zip (or run directory) of the same algorithm whose weights start this run
+    (rqcli/warm_start.py); recorded in config.yaml as ``init_from``."""
     configure_torch()
     seed = check_seed(seed)
     eval_episodes = check_count(eval_episodes, "--eval-episodes", minimum=0)
@@ -195,6 +198,11 @@ def train_prior(
             {"eval_freq": hp_resolved["eval_freq"]} if "eval_freq" in hp_resolved else {}
         )
         model.rq_schedules = schedule_specs(hp_resolved)
+        if init_from is not None:
+            from rqcli.warm_start import init_from as copy_weights
+
+            config["init_from"] = copy_weights(model, init_from, task, algo)
+            write_run_files(run_dir, config, command)
         return _learn(
             model,
             run_dir,

@@ -675,3 +675,54 @@ def test_gail_reward_sign_follows_how_episodes_end(tmp_path, experts):
     r_pos = positive.reward_train.predict(obs, acts, nxt, dones)
     np.testing.assert_allclose(r_pos, -np.log(1 / (1 + np.exp(logits))), rtol=1e-5, atol=1e-6)
     assert (r_pos >= 0).all()
+
+
+def test_init_from_starts_a_new_run_from_a_saved_models_weights(tmp_path):
+    """--init-from copies the source's networks and SAC's learned alpha into a fresh run: with
+    learning_starts beyond the run's steps (no gradient step) the run's model equals the source."""
+    import torch as th
+
+    hp = [*TINY_HP["sac"], "buffer_size=2000", "ent_coef=auto"]
+
+    def run(name, steps, starts, **kw):
+        result = train_prior(
+            "mountaincar",
+            "sac",
+            timesteps=steps,
+            out=tmp_path / name,
+            eval_episodes=0,
+            hp=[*hp, f"learning_starts={starts}"],
+            progress=False,
+            **kw,
+        )
+        return load_model(result.model_path).policy.state_dict(), result
+
+    source_weights, src = run("src", 300, 50)
+    source = load_model(src.model_path)
+    assert source.log_ent_coef.item() != 0.0  # alpha was learned away from SB3's start at 1
+    warm_weights, warm = run("warm", 100, 1000, seed=3, init_from=src.model_path)
+    for name, tensor in source_weights.items():
+        assert th.equal(warm_weights[name], tensor), name
+    assert load_model(warm.model_path).log_ent_coef.item() == pytest.approx(
+        source.log_ent_coef.item()
+    )
+    record = yaml.safe_load((tmp_path / "warm" / "config.yaml").read_text())["init_from"]
+    assert record["source_timesteps"] == source.num_timesteps >= 300 and len(record["sha256"]) == 64
+    assert record["ent_coef"] == pytest.approx(float(np.exp(source.log_ent_coef.item())))
+    # the same seed without --init-from starts elsewhere
+    cold_weights, _ = run("cold", 100, 1000, seed=3)
+    first = next(iter(source_weights))
+    assert not th.equal(cold_weights[first], source_weights[first])
+
+
+def test_init_from_refuses_another_algorithm_or_network(tmp_path):
+    save(sac_model(), tmp_path / "sac.zip")
+    cases = {
+        "a": ("td3", [], "is a sac model; this run trains td3: pass --algo sac"),
+        "b": ("sac", TINY_HP["sac"], "its network differs from this run's"),
+    }
+    for out, (algo, hp, message) in cases.items():
+        with pytest.raises(RQError, match=message):
+            train_prior("mountaincar", algo, 10, hp=hp, out=tmp_path / out, progress=False,
+                        init_from=tmp_path / "sac.zip")  # fmt: skip
+        assert not (tmp_path / out).exists()

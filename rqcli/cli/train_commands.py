@@ -62,6 +62,12 @@ def train_prior_cmd(
         Path | None, typer.Option(help="Continue an interrupted run directory.")
     ] = None,
     extra_timesteps: ExtraStepsOption = None,
+    init_from: Annotated[
+        Path | None,
+        typer.Option(
+            help="Start from this zip's weights (same algo; e.g. a shipped prior), fresh buffer."
+        ),
+    ] = None,
     eval_episodes: EvalEpisodesOption = 20,
     device: DeviceOption = "cpu",
     as_json: MetricsJsonOption = False,
@@ -71,6 +77,8 @@ def train_prior_cmd(
 
     progress = not as_json
     overrides = training_overrides(hp, demo_episodes)
+    if init_from is not None and (resume is not None or method != "rl"):
+        raise RQError("--init-from starts a new RL run: drop --resume / --method gail|bc")
     if resume is not None:
         result = training.resume(
             resume, progress=progress, eval_episodes=eval_episodes, extra_timesteps=extra_timesteps
@@ -88,6 +96,7 @@ def train_prior_cmd(
             eval_episodes=eval_episodes,
             progress=progress,
             device=device,
+            init_from=init_from,
         )
     elif method in ("gail", "bc"):
         if device != "cpu":
