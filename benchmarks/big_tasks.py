@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from common import RESULTS, ROOT, RUNS, fmt, pct
+from common import RESULTS, ROOT, RUNS, fmt, pct, repo_relative
 
 from rqcli.io_utils import atomic_write_json, atomic_write_text
 
@@ -187,12 +187,6 @@ def main() -> None:
     print(text)
 
 
-def _shown(path: str) -> str:
-    """``path`` relative to the repository when it lies inside it (the task's default add-on)."""
-    p = Path(path).resolve()
-    return str(p.relative_to(ROOT.parent)) if p.is_relative_to(ROOT.parent) else path
-
-
 def _curve(path: Path) -> list[dict]:
     from rqcli.runs import read_curve
 
@@ -238,7 +232,7 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
         + (f" --tag {args.tag}" if args.tag else "")
         + "`",
         "",
-        f"Prior `{args.prior}`; add-on `{_shown(args.addon)}`; every method {args.timesteps} env "
+        f"Prior `{args.prior}`; add-on `{repo_relative(args.addon)}`; every method {args.timesteps} env "
         f"steps, seed {args.seed}; {args.episodes} deterministic evaluation episodes (seeded "
         "1000000 + i, the prior's the same). This 2-core CPU machine, "
         f"{args.parallel} unit(s) at a time, one core each.",

@@ -17,6 +17,17 @@ RESULTS = ROOT / "results"
 RUNS = ROOT / "runs"  # git-ignored: models and logs of benchmark runs
 
 
+def repo_relative(path) -> str:
+    """``path`` relative to the repository when it lies inside it, as reports show it."""
+    p = Path(path).resolve()
+    return str(p.relative_to(ROOT.parent)) if p.is_relative_to(ROOT.parent) else str(path)
+
+
+def repo_relative_text(text: str) -> str:
+    """``text`` with this checkout's absolute prefix dropped (a report written by the library)."""
+    return text.replace(str(ROOT.parent) + "/", "")
+
+
 def stage(name: str, path: Path, fn):
     """Run ``fn()`` unless ``path`` (its output) exists; a finished stage is never redone."""
     if Path(path).exists():

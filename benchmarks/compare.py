@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import shutil
 
-from common import RESULTS, ROOT, RUNS
+from common import RESULTS, ROOT, RUNS, repo_relative_text
 
 from rqcli.comparison import compare
 
@@ -43,7 +43,7 @@ def main() -> None:
     for key, path in res.get("files", {}).items():
         if str(path).endswith(".png"):
             shutil.copy(path, dest / f"{key}.png")
-    md = (out / "results.md").read_text()
+    md = repo_relative_text((out / "results.md").read_text())
     pics = "\n".join(
         f"![{k}](compare-{args.task}/{k}.png)"
         for k, p in res.get("files", {}).items()

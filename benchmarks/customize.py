@@ -16,7 +16,7 @@ import argparse
 import statistics
 import time
 
-from common import RESULTS, ROOT, RUNS, fmt, load_json, pct
+from common import RESULTS, ROOT, RUNS, fmt, load_json, pct, repo_relative
 
 from rqcli.customization import customize
 from rqcli.evaluation import evaluate
@@ -169,7 +169,7 @@ def write_markdown(results: dict) -> None:
         if not prior:
             continue
         lines += [
-            f"## {name} (prior: {stage}, add-on: `{addon}`)",
+            f"## {name} (prior: {stage}, add-on: `{repo_relative(addon)}`)",
             "",
             f"| policy | success | basic return | {metric} | add-on return | train steps | train time |",
             "|---|---|---|---|---|---|---|",
