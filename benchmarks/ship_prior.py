@@ -2,7 +2,11 @@
 card ``priors/<task>/<algo>.json`` (budget, wall time, periodic evaluations, and a 200-episode
 evaluation on the episodes ``rq eval`` uses).
 
-    .venv/bin/python benchmarks/ship_prior.py RUN_DIR [--episodes 200] [--note TEXT]
+    .venv/bin/python benchmarks/ship_prior.py RUN_DIR [--episodes 200] [--note TEXT] [--dry-run]
+
+A run started with ``rq train-prior --init-from`` a shipped prior continues that prior's card:
+its steps and periodic evaluations are counted from the source's steps, the source card's
+evaluations and wall time are carried over. ``--dry-run`` evaluates and prints, writes nothing.
 
 The zip is the run's ``best_model.zip`` (the best periodic evaluation) when there is one, else
 its ``model.zip`` (``--model final``: always ``model.zip``); it is loaded back through rq's
@@ -31,7 +35,7 @@ from common import RESULTS, ROOT, load_json
 from priors import write_markdown
 from rqcli.evaluation import EVAL_SEED, evaluate
 from rqcli.io_utils import atomic_write_json
-from rqcli.serialization import load_model
+from rqcli.serialization import file_hash, load_model
 from rqcli.tasks import get_task
 
 PRIORS = ROOT.parent / "priors"
@@ -72,6 +76,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--note", default="")
     ap.add_argument("--strip", type=Path, nargs="+", metavar="ZIP")
+    ap.add_argument("--dry-run", action="store_true", help="evaluate and print; write nothing")
     ap.add_argument(
         "--model",
         choices=("best", "final"),
@@ -93,12 +98,15 @@ def main() -> None:
     best = run / "best_model.zip"
     source = best if args.model == "best" and best.exists() else run / "model.zip"
     model = load_model(source, task)  # the safe path: refuses anything it cannot read as data
-    evals = {}
+    init = config.get("init_from") or {}
+    offset = int(init.get("source_timesteps", 0))  # --init-from: steps the source had trained
+    earlier = _source_card(init)
+    evals = dict(earlier.get("periodic_evaluations", {}))
     npz = run / "eval" / "evaluations.npz"
     if npz.exists():
         with np.load(npz, allow_pickle=False) as d:
-            evals = {
-                str(int(t)): round(float(r.mean()), 2)
+            evals |= {
+                str(offset + int(t)): round(float(r.mean()), 2)
                 for t, r in zip(d["timesteps"], d["results"], strict=True)
             }
     t0 = time.time()
@@ -106,6 +114,9 @@ def main() -> None:
         "summary"
     ]
     metric = task.metrics[0].name
+    if args.dry_run:
+        print(json.dumps({"zip": str(source), **_brief(summary, metric)}, indent=2))
+        return
     out_dir = PRIORS / task.name
     out_dir.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(source, out_dir / f"{algo}.zip")
@@ -118,16 +129,22 @@ def main() -> None:
         "command": (run / "command.txt").read_text().strip()
         if (run / "command.txt").exists()
         else None,
-        "planned_steps": config.get("timesteps"),
+        "planned_steps": offset + int(config.get("timesteps") or 0),
+        "init_from": init or None,
         "trained_steps_at_least": max((int(k) for k in evals), default=None)
         if source.name == "best_model.zip"
-        else config.get("timesteps"),
+        else offset + int(config.get("timesteps") or 0),
+        "sha256": file_hash(out_dir / f"{algo}.zip"),
         "this_zip": f"{source.name} of the run"
         + (" (the best periodic evaluation)" if source.name == "best_model.zip" else ""),
         "periodic_evaluations": evals,
         # a finished run's metrics, else (stopped by hand) its checkpoint's record
-        "train_wall_time_s": load_json(run / "metrics.json", {}).get("train_wall_time_s")
-        or load_json(run / "checkpoints" / "state.json", {}).get("train_wall_time_s"),
+        "train_wall_time_s": (earlier.get("train_wall_time_s") or 0)
+        + (
+            load_json(run / "metrics.json", {}).get("train_wall_time_s")
+            or load_json(run / "checkpoints" / "state.json", {}).get("train_wall_time_s")
+            or 0
+        ),
         "note": args.note,
         "evaluation": {
             "episodes": args.episodes,
@@ -142,6 +159,24 @@ def main() -> None:
     atomic_write_json(out_dir / f"{algo}.json", card)
     print(json.dumps(card["evaluation"], indent=2))
     write_markdown(load_json(RESULTS / "priors.json", {}))  # priors.md lists the shipped zips
+
+
+def _source_card(init: dict) -> dict:
+    """The card shipped beside an ``--init-from`` source zip, if it is the one it describes."""
+    if not init:
+        return {}
+    card = load_json(Path(init["path"]).with_suffix(".json"), {})
+    if card and card.get("sha256") not in (None, init.get("sha256")):
+        return {}
+    return card
+
+
+def _brief(summary: dict, metric: str) -> dict:
+    return {
+        "success_rate": summary.get("success_rate"),
+        "basic_return": [summary["basic_return"]["mean"], summary["basic_return"]["std"]],
+        metric: [summary[metric]["mean"], summary[metric]["std"]],
+    }
 
 
 if __name__ == "__main__":
