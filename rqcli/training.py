@@ -47,6 +47,8 @@ from rqcli.runs import (
 )
 from rqcli.runtime import configure_torch, resolve_device
 from rqcli.tasks import Task, get_task
+from rqcli.warm_start import init_from as copy_weights
+from rqcli.warm_start import warm_class
 
 DIVERGENCE_CHECK_EVERY = 1000  # env steps between checks of losses and parameters
 
@@ -148,6 +150,8 @@ def train_prior(
     from rqcli.algos import RL_ALGOS, algo_class, check_algo_fits
 
     cls = algo_class(algo)
+    if init_from is not None:
+        cls = warm_class(cls)
     if algo not in RL_ALGOS:
         raise RQError(f"'{algo}' is not a prior algorithm; choose one of {', '.join(RL_ALGOS)}")
     check_algo_fits(algo, task)
@@ -199,8 +203,6 @@ def train_prior(
         )
         model.rq_schedules = schedule_specs(hp_resolved)
         if init_from is not None:
-            from rqcli.warm_start import init_from as copy_weights
-
             config["init_from"] = copy_weights(model, init_from, task, algo)
             write_run_files(run_dir, config, command)
         return _learn(

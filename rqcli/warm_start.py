@@ -5,8 +5,17 @@ continue it on another machine. ``--init-from`` builds the run's model as usual 
 hyperparameters, a fresh replay buffer and optimizers) and then copies in the saved model's
 network weights, and for SAC its learned entropy coefficient, read through the same safe
 loader as every zip (nothing is unpickled). Training then proceeds as a new run of
-``--timesteps`` steps: an off-policy algorithm first collects ``learning_starts`` steps with
-random actions (SB3's warm-up) to refill its buffer, then trains the copied networks.
+``--timesteps`` steps.
+
+Refilling the empty buffer: SB3's warm-up fills it with ``learning_starts`` uniform random
+actions; for a good policy that data is far from what it does, the copied critic is refitted
+on it by fresh optimizers and the actor follows: measured on Ant (a 5.2e5-step prior, basic
+2500), the first evaluation after the warm-up fell to 4 (episodes of 230 steps). So SAC runs
+as :class:`~rqcli.algos.hooked_sac.HookedSAC` (SB3's SAC updates, unchanged), whose actor
+collects the ``learning_starts`` refill steps with its own stochastic actions, and whose actor
+and entropy coefficient hold for ``learning_starts`` more steps while only the critics learn on
+the refilled buffer. Other off-policy algorithms keep SB3's warm-up (and DQN's exploration
+schedule: set ``exploration_initial_eps`` with ``--hp`` to start low).
 """
 
 from __future__ import annotations
@@ -15,6 +24,16 @@ from pathlib import Path
 from typing import Any
 
 from rqcli.errors import RQError
+
+
+def warm_class(cls: type) -> type:
+    """The class a warm-started run trains: SB3's SAC becomes HookedSAC (same updates), whose
+    actor can collect the refill and wait for the critics."""
+    from stable_baselines3 import SAC
+
+    from rqcli.algos.hooked_sac import HookedSAC
+
+    return HookedSAC if cls is SAC else cls
 
 
 def init_from(model, source: str | Path, task, algo: str) -> dict[str, Any]:
@@ -58,4 +77,14 @@ def init_from(model, source: str | Path, task, algo: str) -> dict[str, Any]:
     if mine is not None and src is not None:
         mine.data.copy_(src.data.to(mine.device))
         record["ent_coef"] = float(src.detach().exp().item())
+    from rqcli.algos.hooked_sac import HookedSAC
+
+    if isinstance(model, HookedSAC):
+        model.actor_collects_from_start = True
+        # critics alone from learning_starts to 2 x learning_starts
+        model.critic_warmup_steps = 2 * int(model.learning_starts)
+        record["refill"] = f"the source's actor, {int(model.learning_starts)} steps"
+        record["actor_holds_until"] = model.critic_warmup_steps
+    elif hasattr(model, "replay_buffer"):
+        record["refill"] = f"SB3's uniform random actions, {int(model.learning_starts)} steps"
     return record

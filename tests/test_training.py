@@ -709,6 +709,19 @@ def test_init_from_starts_a_new_run_from_a_saved_models_weights(tmp_path):
     record = yaml.safe_load((tmp_path / "warm" / "config.yaml").read_text())["init_from"]
     assert record["source_timesteps"] == source.num_timesteps >= 300 and len(record["sha256"]) == 64
     assert record["ent_coef"] == pytest.approx(float(np.exp(source.log_ent_coef.item())))
+    # SAC refills its buffer with the source's actor, then only the critics learn for
+    # learning_starts more steps: at 90 steps of (50 + 50) the actor is the source's, the
+    # critics have moved
+    assert record["refill"] == "the source's actor, 1000 steps"
+    held, _ = run("held", 90, 50, seed=3, init_from=src.model_path)
+    assert (
+        yaml.safe_load((tmp_path / "held" / "config.yaml").read_text())["init_from"][
+            "actor_holds_until"
+        ]
+        == 100
+    )
+    moved = {n.split(".")[0] for n, t in source_weights.items() if not th.equal(held[n], t)}
+    assert moved == {"critic", "critic_target"}, moved
     # the same seed without --init-from starts elsewhere
     cold_weights, _ = run("cold", 100, 1000, seed=3)
     first = next(iter(source_weights))
