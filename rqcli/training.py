@@ -48,7 +48,7 @@ from rqcli.runs import (
 from rqcli.runtime import configure_torch, resolve_device
 from rqcli.tasks import Task, get_task
 from rqcli.warm_start import init_from as copy_weights
-from rqcli.warm_start import warm_class
+from rqcli.warm_start import rewarm, warm_class
 
 DIVERGENCE_CHECK_EVERY = 1000  # env steps between checks of losses and parameters
 
@@ -389,6 +389,8 @@ def resume(
                 )
             load_replay_buffer(model.replay_buffer, ckpt / BUFFER_FILE)
         verify_checkpoint(model, state, ckpt)
+        if config.get("init_from"):
+            model = rewarm(model)
         result = _learn(
             model,
             run_dir,

@@ -36,6 +36,19 @@ def warm_class(cls: type) -> type:
     return HookedSAC if cls is SAC else cls
 
 
+def rewarm(model):
+    """A resumed ``--init-from`` run's checkpoint, loaded as SB3's SAC, back as HookedSAC: its
+    saved ``critic_warmup_steps`` / ``actor_collects_from_start`` hold again (same state, the
+    subclass adds only these hooks)."""
+    from stable_baselines3 import SAC
+
+    from rqcli.algos.hooked_sac import HookedSAC
+
+    if type(model) is SAC:
+        model.__class__ = HookedSAC
+    return model
+
+
 def init_from(model, source: str | Path, task, algo: str) -> dict[str, Any]:
     """Copy ``source``'s policy weights (and SAC's ``log_ent_coef``) into ``model``.
 

@@ -722,6 +722,13 @@ def test_init_from_starts_a_new_run_from_a_saved_models_weights(tmp_path):
     )
     moved = {n.split(".")[0] for n, t in source_weights.items() if not th.equal(held[n], t)}
     assert moved == {"critic", "critic_target"}, moved
+    # a resumed --init-from run keeps the hold: interrupted at 60 of 100 held steps (a
+    # checkpoint every 20), extended to 90, its actor is still the source's
+    run("cut", 60, 50, seed=3, init_from=src.model_path, checkpoint_every=20)
+    (tmp_path / "cut" / "model.zip").unlink()  # as if stopped at the 60-step checkpoint
+    resumed = resume(tmp_path / "cut", progress=False, eval_episodes=0, extra_timesteps=30)
+    after = load_model(resumed.model_path).policy.state_dict()
+    assert all(th.equal(after[n], t) for n, t in source_weights.items() if n.startswith("actor"))
     # the same seed without --init-from starts elsewhere
     cold_weights, _ = run("cold", 100, 1000, seed=3)
     first = next(iter(source_weights))
