@@ -16,6 +16,11 @@ collects the ``learning_starts`` refill steps with its own stochastic actions, a
 and entropy coefficient hold for ``learning_starts`` more steps while only the critics learn on
 the refilled buffer. Other off-policy algorithms keep SB3's warm-up (and DQN's exploration
 schedule: set ``exploration_initial_eps`` with ``--hp`` to start low).
+
+It is a restart, not a resume: on Ant the training return still halves within ~10k steps of
+the actor's first updates (with a 5x longer refill, and with alpha fixed), and the run is below
+its source 1e5 steps later (benchmarks/results/init-from-ant.md). ``--resume`` of the run
+directory continues with the run's own replay buffer and optimizers instead.
 """
 
 from __future__ import annotations
