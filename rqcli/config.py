@@ -181,6 +181,8 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "noise_std": (0.0, 1e3, False),
     "critic_warmup_steps": (0, 1e12, True),
     "warmstart_steps": (0, 1e12, True),
+    "eval_freq": (1, 1e12, True),
+    "eval_episodes": (1, 1e6, True),
 }
 _POSITIVE = {"learning_rate", "gamma", "tau", "alpha", "max_grad_norm", "clip_range", "n_timesteps"}
 

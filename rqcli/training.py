@@ -198,9 +198,10 @@ def train_prior(
         except (TypeError, ValueError, AssertionError) as exc:
             # SB3's own checks of its arguments (an unknown keyword, a value it rejects)
             raise RQError(f"bad hyperparameter for {algo}: {exc}; check --hp / --config") from None
-        model.rq_hyperparams = (
-            {"eval_freq": hp_resolved["eval_freq"]} if "eval_freq" in hp_resolved else {}
-        )
+        # the periodic evaluation's settings (rl_zoo3's --eval-freq / --eval-episodes)
+        model.rq_hyperparams = {
+            k: hp_resolved[k] for k in ("eval_freq", "eval_episodes") if k in hp_resolved
+        }
         model.rq_schedules = schedule_specs(hp_resolved)
         if init_from is not None:
             config["init_from"] = copy_weights(model, init_from, task, algo)
@@ -246,8 +247,7 @@ def _learn(
     checkpoint (rqcli/checkpoints.py)."""
     with run_lock(run_dir, ends_claim=True):
         mark_started(run_dir)  # from here on a failure keeps the directory
-        eval_env = None
-        eval_freq = None
+        eval_env, eval_freq, periodic_episodes = None, None, 5
         if best_model:
             eval_env = make_vec_env(task, addon, channel=channel, n_envs=1, seed=seed + 100_000)
             n_envs = model.get_env().num_envs
@@ -255,6 +255,7 @@ def _learn(
             # env steps between evaluations
             every = int(hp.get("eval_freq", max(total // 10, 5000)))
             eval_freq = max(every // n_envs, 1)
+            periodic_episodes = int(hp.get("eval_episodes", 5))
         callbacks, logger_cb = build_callbacks(
             run_dir,
             total,
@@ -265,7 +266,7 @@ def _learn(
             curve=curve,
             eval_env=eval_env,
             eval_freq=eval_freq,
-            eval_episodes=5,
+            eval_episodes=periodic_episodes,
             wall_before=wall_before,
         )
         callbacks.callbacks.extend(extra_callbacks or [])  # e.g. EvalCurve (rqcli/eval_curve.py)

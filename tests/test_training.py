@@ -746,3 +746,16 @@ def test_init_from_refuses_another_algorithm_or_network(tmp_path):
             train_prior("mountaincar", algo, 10, hp=hp, out=tmp_path / out, progress=False,
                         init_from=tmp_path / "sac.zip")  # fmt: skip
         assert not (tmp_path / out).exists()
+
+
+def test_periodic_evaluation_episodes_and_frequency_are_hyperparameters(tmp_path):
+    """--hp eval_freq=N --hp eval_episodes=K: an evaluation of K episodes every N steps
+    (rl_zoo3's --eval-freq / --eval-episodes; 5 episodes when unset)."""
+    hp = [*TINY_HP["soft-dqn"], "eval_freq=100", "eval_episodes=3"]
+    train_prior("cartpole", "soft-dqn", 300, hp=hp, out=tmp_path / "r", eval_episodes=0,
+                progress=False)  # fmt: skip
+    with np.load(tmp_path / "r" / "eval" / "evaluations.npz", allow_pickle=False) as d:
+        assert d["timesteps"].tolist() == [100, 200, 300] and d["results"].shape == (3, 3)
+    with pytest.raises(RQError, match="eval_episodes"):
+        train_prior("cartpole", "soft-dqn", 10, hp=["eval_episodes=0"], out=tmp_path / "z",
+                    progress=False)  # fmt: skip
