@@ -28,16 +28,18 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from stable_baselines3 import SAC
+
+from rqcli.algos.hooked_sac import HookedSAC
 from rqcli.errors import RQError
+from rqcli.serialization import file_hash, load_model, read_zip_data
+from rqcli.sources import resolve_source
+from rqcli.zipdata import detect_algo
 
 
 def warm_class(cls: type) -> type:
     """The class a warm-started run trains: SB3's SAC becomes HookedSAC (same updates), whose
     actor can collect the refill and wait for the critics."""
-    from stable_baselines3 import SAC
-
-    from rqcli.algos.hooked_sac import HookedSAC
-
     return HookedSAC if cls is SAC else cls
 
 
@@ -45,10 +47,6 @@ def rewarm(model):
     """A resumed ``--init-from`` run's checkpoint, loaded as SB3's SAC, back as HookedSAC: its
     saved ``critic_warmup_steps`` / ``actor_collects_from_start`` hold again (same state, the
     subclass adds only these hooks)."""
-    from stable_baselines3 import SAC
-
-    from rqcli.algos.hooked_sac import HookedSAC
-
     if type(model) is SAC:
         model.__class__ = HookedSAC
     return model
@@ -60,10 +58,6 @@ def init_from(model, source: str | Path, task, algo: str) -> dict[str, Any]:
     Refused: a zip of another algorithm, or one whose networks differ in shape from the run's
     (another ``net_arch``): the message names the first mismatched tensor. Returns the record
     written to the run's ``config.yaml`` (path, sha256, steps the source had trained)."""
-    from rqcli.serialization import file_hash, load_model, read_zip_data
-    from rqcli.sources import resolve_source
-    from rqcli.zipdata import detect_algo
-
     path = resolve_source(source).zip if Path(source).is_dir() else Path(source)
     if not path.is_file():
         raise RQError(f"--init-from {source}: no such zip or run directory")
@@ -95,8 +89,6 @@ def init_from(model, source: str | Path, task, algo: str) -> dict[str, Any]:
     if mine is not None and src is not None:
         mine.data.copy_(src.data.to(mine.device))
         record["ent_coef"] = float(src.detach().exp().item())
-    from rqcli.algos.hooked_sac import HookedSAC
-
     if isinstance(model, HookedSAC):
         model.actor_collects_from_start = True
         # critics alone from learning_starts to 2 x learning_starts
