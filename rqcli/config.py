@@ -28,6 +28,8 @@ RUN_KEYS = {
     "demo_episodes",
     "eval_episodes",
     "eval_freq",
+    "actor_lr_scale",  # HookedSAC attributes, set on the model (rqcli/algos/hooked_sac.py)
+    "actor_lr_ramp_steps",
 }
 _ACTIVATIONS = {"nn.ReLU": "ReLU", "nn.Tanh": "Tanh", "nn.ELU": "ELU", "nn.LeakyReLU": "LeakyReLU"}
 
@@ -183,8 +185,19 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "warmstart_steps": (0, 1e12, True),
     "eval_freq": (1, 1e12, True),
     "eval_episodes": (1, 1e6, True),
+    "actor_lr_scale": (0.0, 1.0, False),
+    "actor_lr_ramp_steps": (0, 1e12, True),
 }
-_POSITIVE = {"learning_rate", "gamma", "tau", "alpha", "max_grad_norm", "clip_range", "n_timesteps"}
+_POSITIVE = {
+    "actor_lr_scale",
+    "learning_rate",
+    "gamma",
+    "tau",
+    "alpha",
+    "max_grad_norm",
+    "clip_range",
+    "n_timesteps",
+}
 
 
 def check_hyperparams(hp: dict[str, Any]) -> None:

@@ -48,6 +48,7 @@ from rqcli.sources import ModelSource, resolve_source
 from rqcli.task_kept import TaskLossWarning, check_task_kept
 from rqcli.tasks import Task
 from rqcli.training import RunResult, _learn, check_timesteps
+from rqcli.warm_start import actor_schedule
 
 DQN_FAMILY = {"soft-dqn", "dqn", "residual-dqn"}
 SAC_FAMILY = {"sac", "residual-sac"}
@@ -321,10 +322,9 @@ def customize(
 def check_method_hp(algo: str, hp: dict) -> None:
     """RQError for hyperparameters a customization method cannot honour."""
     check_addon_offset(hp.get("addon_offset"))
-    if hp.get("critic_warmup_steps") and not algo.endswith("sac"):
-        raise RQError(
-            f"critic_warmup_steps applies to SAC-based methods only; {algo} has no actor to hold"
-        )
+    for key in ("critic_warmup_steps", "actor_lr_scale", "actor_lr_ramp_steps"):
+        if hp.get(key) and not algo.endswith("sac"):
+            raise RQError(f"{key} applies to SAC-based methods only; {algo} has no actor to hold")
     n_steps = hp.get("n_steps") or 1
     if algo not in ("soft-dqn", "sac") and (not isinstance(n_steps, int) or n_steps > 1):
         # SB3's n-step target sums r_R over the n steps and drops the omega' log pi and
@@ -385,6 +385,7 @@ def build_model(
     model.rq_schedules = schedule_specs(hp)  # rebuilt from text on load (zips are never unpickled)
     if hp.get("critic_warmup_steps"):  # SAC-based (check_method_hp)
         model.critic_warmup_steps = int(hp["critic_warmup_steps"])
+    actor_schedule(model, hp, "SAC-based methods")
     if hp.get("init_actor") == "prior":
         _init_actor_from_prior(model, prior, algo)
         model.actor_collects_from_start = True  # no uniform warm-up actions: the prior acts
@@ -397,7 +398,7 @@ def _init_actor_from_prior(model, prior: PriorPolicy, algo: str) -> None:
     """``--hp init_actor=prior``: pi_hat starts as the prior's own SAC/TQC actor (same network
     shape required), so early data comes from the prior's behaviour; the paper starts fresh."""
     actor = getattr(getattr(prior.model, "policy", None), "actor", None)
-    if algo not in ("residual-sac", "greedy-sac") or actor is None:
+    if algo not in ("residual-sac", "greedy-sac", "sac") or actor is None:
         raise RQError("init_actor=prior needs a SAC/TQC prior and a SAC-based method")
     try:
         model.actor.load_state_dict(actor.state_dict())
@@ -411,9 +412,7 @@ def _init_actor_from_prior(model, prior: PriorPolicy, algo: str) -> None:
 
 
 def _construct(algo, policy, env, prior, w, a_hat, hp, kwargs):
-    from stable_baselines3 import SAC
-
-    from rqcli.algos import ALGOS
+    from rqcli.algos import ALGOS, HookedSAC
     from rqcli.algos.residual_dqn import ResidualSoftDQN
     from rqcli.algos.residual_sac import ResidualSAC
     from rqcli.algos.soft_dqn import SoftDQN
@@ -436,8 +435,9 @@ def _construct(algo, policy, env, prior, w, a_hat, hp, kwargs):
             )
         if algo == "soft-dqn":
             return SoftDQN(policy, env, alpha=float(a_hat), **kwargs)
-        if algo == "sac":
-            return SAC(policy, env, ent_coef=a_hat, **kwargs)
+        if algo == "sac":  # SB3's SAC updates, with the hooks that honour critic_warmup_steps,
+            # init_actor=prior and the actor's learning-rate schedule
+            return HookedSAC(policy, env, ent_coef=a_hat, **kwargs)
         cls = ALGOS[algo]
         if algo.endswith("-dqn"):
             return cls(policy, env, prior=prior, omega_prime=w, alpha_hat=float(a_hat), **kwargs)

@@ -820,6 +820,23 @@ def test_critic_warmup_holds_the_actor_while_the_critics_learn(tmp_path):
     assert float(th.exp(moved.log_ent_coef.detach())) != pytest.approx(0.1, rel=1e-5)
 
 
+def test_rl_full_sac_honours_the_actor_hooks(tmp_path):
+    """``--method full`` on a SAC prior trains SB3's SAC updates as HookedSAC, so
+    ``init_actor=prior``, ``critic_warmup_steps`` and the actor's learning-rate schedule hold
+    there too (a plain SAC took them as attributes and ignored them)."""
+    prior_path = save(sac_model(), tmp_path / "prior.zip")
+    hp = {"policy_kwargs": "dict(net_arch=[16, 16])", "use_sde": False, "init_actor": "prior",
+          "learning_starts": 20, "batch_size": 16, "critic_warmup_steps": 200,
+          "actor_lr_scale": 0.5}  # fmt: skip
+    actor0 = {k: v.clone() for k, v in load_model(prior_path).actor.state_dict().items()}
+    result = customize(prior_path, MC_ADDON, task="mountaincar", method="full", timesteps=100,
+                       out=tmp_path / "full", eval_episodes=0, progress=False, hp=hp)  # fmt: skip
+    full = load_model(result.model_path, MOUNTAINCAR)
+    assert (full.critic_warmup_steps, full.actor_lr_scale) == (200, 0.5)
+    for k, v in full.actor.state_dict().items():
+        assert th.equal(v, actor0[k]), k  # held: 100 < 200 steps
+
+
 @pytest.mark.filterwarnings("ignore::UserWarning")
 def test_the_default_knob_ties_alpha_hat_for_priors_without_a_temperature(tmp_path, priors):
     """A PPO prior with no omega'/alpha_hat given: omega' = auto at the tied ratio and

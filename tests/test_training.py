@@ -735,6 +735,37 @@ def test_init_from_starts_a_new_run_from_a_saved_models_weights(tmp_path):
     assert not th.equal(cold_weights[first], source_weights[first])
 
 
+def test_init_from_actor_learning_rate_starts_scaled_and_ramps_to_the_runs(tmp_path):
+    """--hp actor_lr_scale=s --hp actor_lr_ramp_steps=N: from the end of the hold the actor's
+    learning rate is lr (s + (1 - s) min(1, (t - hold) / N)); the critics keep lr."""
+    from rqcli.algos import HookedSAC
+    from rqcli.serialization import read_zip_data
+
+    model = HookedSAC("MlpPolicy", "Pendulum-v1", learning_starts=10, seed=0, learning_rate=1e-3)
+    model.critic_warmup_steps, model.actor_lr_scale, model.actor_lr_ramp_steps = 10, 0.1, 20
+    model.learn(20)  # the last update at t = 20: 0.1 + 0.9 * (10 / 20) = 0.55
+    assert model.actor.optimizer.param_groups[0]["lr"] == pytest.approx(0.55e-3)
+    assert model.critic.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3)
+    for t, factor in ((5, 0.1), (10, 0.1), (25, 0.775), (30, 1.0), (10_000, 1.0)):
+        model.num_timesteps = t
+        assert model.actor_lr_factor() == pytest.approx(factor), t
+    model.actor_lr_ramp_steps = 0
+    assert model.actor_lr_factor() == pytest.approx(0.1)  # no ramp: scaled throughout
+    # through train-prior: set on the --init-from run's model and saved with it
+    hp = [*TINY_HP["sac"], "learning_starts=20", "actor_lr_scale=0.25", "actor_lr_ramp_steps=7"]
+    src = train_prior("mountaincar", "sac", 30, hp=TINY_HP["sac"], out=tmp_path / "src",
+                      eval_episodes=0, progress=False)  # fmt: skip
+    warm = train_prior("mountaincar", "sac", 30, hp=hp, out=tmp_path / "warm", eval_episodes=0,
+                       progress=False, init_from=src.model_path)  # fmt: skip
+    data = read_zip_data(warm.model_path)
+    assert (data["actor_lr_scale"], data["actor_lr_ramp_steps"]) == (0.25, 7)
+    # a run with no held actor refuses it, before anything is written
+    with pytest.raises(RQError, match="actor_lr_scale applies to SAC runs started with"):
+        train_prior("mountaincar", "sac", 10, hp=[*TINY_HP["sac"], "actor_lr_scale=0.5"],
+                    out=tmp_path / "cold", progress=False)  # fmt: skip
+    assert not (tmp_path / "cold").exists()
+
+
 def test_init_from_refuses_another_algorithm_or_network(tmp_path):
     save(sac_model(), tmp_path / "sac.zip")
     cases = {

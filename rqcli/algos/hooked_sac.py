@@ -38,12 +38,32 @@ class HookedSAC(SAC):
     fitted Q_R instead of a random one. ``actor_collects_from_start`` (set by
     ``init_actor=prior``): the ``learning_starts`` steps are collected by the actor instead of
     SB3's uniform actions, so the first buffer holds the prior's behaviour.
+
+    ``actor_lr_scale`` s in (0, 1] and ``actor_lr_ramp_steps`` N (attributes, defaults 1.0 and
+    0: SB3's; ``--hp`` in ``rq train-prior`` and ``rq customize``): once the actor learns, its
+    learning rate is the run's times ``s``, rising linearly to the full rate over N steps, so a
+    copied actor moves slowly while critics refitted on a fresh buffer are still narrow
+    (rqcli/warm_start.py). The critics and the entropy coefficient keep the full rate.
     """
 
     critic_warmup_steps: int = 0
     # True when the actor starts as the prior's (init_actor=prior): the steps before
     # learning_starts are then collected by that actor, not by SB3's uniform warm-up actions
     actor_collects_from_start: bool = False
+    actor_lr_scale: float = 1.0
+    actor_lr_ramp_steps: int = 0
+
+    def actor_lr_factor(self) -> float:
+        """The actor's learning rate over the run's at ``num_timesteps`` t:
+        ``s + (1 - s) min(1, (t - critic_warmup_steps) / N)`` (``s`` when N is 0)."""
+        scale = float(self.actor_lr_scale)
+        if scale >= 1.0:
+            return 1.0
+        ramp = int(self.actor_lr_ramp_steps)
+        if ramp <= 0:
+            return scale
+        done = max(0, self.num_timesteps - int(self.critic_warmup_steps)) / ramp
+        return scale + (1.0 - scale) * min(1.0, done)
 
     def _sample_action(self, learning_starts, action_noise=None, n_envs=1):
         if self.actor_collects_from_start:
@@ -74,6 +94,11 @@ class HookedSAC(SAC):
         if self.ent_coef_optimizer is not None:
             optimizers += [self.ent_coef_optimizer]
         self._update_learning_rate(optimizers)
+        actor_factor = self.actor_lr_factor()
+        if actor_factor != 1.0:
+            for group in self.actor.optimizer.param_groups:
+                group["lr"] *= actor_factor
+            self.logger.record("train/actor_lr_factor", actor_factor)
         ent_coef_losses, ent_coefs, actor_losses, critic_losses = [], [], [], []
         for gradient_step in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
@@ -137,3 +162,20 @@ class HookedSAC(SAC):
         self.logger.record("train/critic_loss", np.mean(critic_losses))
         if ent_coef_losses:
             self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
+
+
+ACTOR_SCHEDULE_KEYS = ("actor_lr_scale", "actor_lr_ramp_steps")
+
+
+def set_actor_schedule(model, hp: dict) -> None:
+    """Copy ``actor_lr_scale`` / ``actor_lr_ramp_steps`` from ``hp`` onto a HookedSAC model;
+    ValueError for any other model (the caller words the error)."""
+    given = {k: hp[k] for k in ACTOR_SCHEDULE_KEYS if hp.get(k) is not None}
+    if not given:
+        return
+    if not isinstance(model, HookedSAC):
+        raise ValueError(", ".join(given))
+    if "actor_lr_scale" in given:
+        model.actor_lr_scale = float(given["actor_lr_scale"])
+    if "actor_lr_ramp_steps" in given:
+        model.actor_lr_ramp_steps = int(given["actor_lr_ramp_steps"])
