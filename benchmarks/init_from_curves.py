@@ -59,9 +59,9 @@ def main() -> None:
         ax.grid(alpha=0.3)
     left.set_xlabel("env steps of the --init-from run (k); dotted: the actor starts learning")
     left.set_ylabel("training return (stochastic, mean of the last 100 episodes)")
-    right.set_ylabel("deterministic evaluation, 5 episodes")
+    right.set_ylabel("deterministic evaluation (mean)")
     left.set_title(f"{args.title}: training return")
-    right.set_title("periodic evaluations (5 episodes each)")
+    right.set_title("periodic evaluations (5 episodes each unless the label says)")
     right.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     out = RESULTS / f"{args.name}.png"
