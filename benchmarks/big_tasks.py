@@ -348,7 +348,7 @@ def _plot(curves, metric, prior, root, name, args) -> None:
     axes[0].legend(fontsize=8)
     fig.suptitle(
         f"{args.task}: deterministic evaluations on {args.curve_episodes} fixed episodes (step 0: "
-        f"the prior on them); dashed: the prior on the {args.episodes} evaluation episodes",
+        f"each method's starting policy); dashed: the prior on the {args.episodes} evaluation episodes",
         fontsize=10,
     )
     fig.tight_layout()
