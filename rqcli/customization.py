@@ -19,6 +19,7 @@ from typing import Any
 import gymnasium as gym
 
 from rqcli.addons import AddOn, load_addon
+from rqcli.algos.hooked_sac import ACTOR_SCHEDULE_KEYS, set_actor_schedule
 from rqcli.channels import make_vec_env
 from rqcli.checks import check_count, check_optional_count, check_seed
 from rqcli.config import (
@@ -48,7 +49,6 @@ from rqcli.sources import ModelSource, resolve_source
 from rqcli.task_kept import TaskLossWarning, check_task_kept
 from rqcli.tasks import Task
 from rqcli.training import RunResult, _learn, check_timesteps
-from rqcli.warm_start import actor_schedule
 
 DQN_FAMILY = {"soft-dqn", "dqn", "residual-dqn"}
 SAC_FAMILY = {"sac", "residual-sac"}
@@ -322,7 +322,7 @@ def customize(
 def check_method_hp(algo: str, hp: dict) -> None:
     """RQError for hyperparameters a customization method cannot honour."""
     check_addon_offset(hp.get("addon_offset"))
-    for key in ("critic_warmup_steps", "actor_lr_scale", "actor_lr_ramp_steps"):
+    for key in ("critic_warmup_steps", *ACTOR_SCHEDULE_KEYS):
         if hp.get(key) and not algo.endswith("sac"):
             raise RQError(f"{key} applies to SAC-based methods only; {algo} has no actor to hold")
     n_steps = hp.get("n_steps") or 1
@@ -385,7 +385,7 @@ def build_model(
     model.rq_schedules = schedule_specs(hp)  # rebuilt from text on load (zips are never unpickled)
     if hp.get("critic_warmup_steps"):  # SAC-based (check_method_hp)
         model.critic_warmup_steps = int(hp["critic_warmup_steps"])
-    actor_schedule(model, hp, "SAC-based methods")
+    set_actor_schedule(model, hp, "SAC-based methods")
     if hp.get("init_actor") == "prior":
         _init_actor_from_prior(model, prior, algo)
         model.actor_collects_from_start = True  # no uniform warm-up actions: the prior acts

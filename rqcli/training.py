@@ -14,6 +14,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from rqcli.algos.hooked_sac import set_actor_schedule
 from rqcli.channels import make_vec_env
 from rqcli.checkpoints import (
     Checkpointer,
@@ -47,8 +48,8 @@ from rqcli.runs import (
 )
 from rqcli.runtime import configure_torch, resolve_device
 from rqcli.tasks import Task, get_task
-from rqcli.warm_start import actor_schedule, rewarm, warm_class
 from rqcli.warm_start import init_from as copy_weights
+from rqcli.warm_start import rewarm, warm_class
 
 DIVERGENCE_CHECK_EVERY = 1000  # env steps between checks of losses and parameters
 
@@ -203,7 +204,7 @@ def train_prior(
             k: hp_resolved[k] for k in ("eval_freq", "eval_episodes") if k in hp_resolved
         }
         model.rq_schedules = schedule_specs(hp_resolved)
-        actor_schedule(model, hp_resolved, "SAC runs started with --init-from")
+        set_actor_schedule(model, hp_resolved, "SAC runs started with --init-from")
         if init_from is not None:
             config["init_from"] = copy_weights(model, init_from, task, algo)
             write_run_files(run_dir, config, command)

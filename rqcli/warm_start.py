@@ -30,7 +30,7 @@ from typing import Any
 
 from stable_baselines3 import SAC
 
-from rqcli.algos.hooked_sac import HookedSAC, set_actor_schedule
+from rqcli.algos.hooked_sac import HookedSAC
 from rqcli.errors import RQError
 from rqcli.serialization import file_hash, load_model, read_zip_data
 from rqcli.sources import resolve_source
@@ -41,15 +41,6 @@ def warm_class(cls: type) -> type:
     """The class a warm-started run trains: SB3's SAC becomes HookedSAC (same updates), whose
     actor can collect the refill and wait for the critics."""
     return HookedSAC if cls is SAC else cls
-
-
-def actor_schedule(model, hp: dict, applies_to: str) -> None:
-    """``--hp actor_lr_scale / actor_lr_ramp_steps`` onto ``model``; RQError (naming where
-    they apply) when the model has no held actor to schedule."""
-    try:
-        set_actor_schedule(model, hp)
-    except ValueError as exc:
-        raise RQError(f"{exc} applies to {applies_to} only; remove it from --hp") from None
 
 
 def rewarm(model):

@@ -16,6 +16,8 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
+from rqcli.errors import RQError
+
 
 class HookedSAC(SAC):
     """SB3's SAC loop with the critic target (`td_target`) and actor loss (`actor_objective`) as hooks.
@@ -167,15 +169,12 @@ class HookedSAC(SAC):
 ACTOR_SCHEDULE_KEYS = ("actor_lr_scale", "actor_lr_ramp_steps")
 
 
-def set_actor_schedule(model, hp: dict) -> None:
+def set_actor_schedule(model, hp: dict, applies_to: str) -> None:
     """Copy ``actor_lr_scale`` / ``actor_lr_ramp_steps`` from ``hp`` onto a HookedSAC model;
-    ValueError for any other model (the caller words the error)."""
-    given = {k: hp[k] for k in ACTOR_SCHEDULE_KEYS if hp.get(k) is not None}
-    if not given:
-        return
-    if not isinstance(model, HookedSAC):
-        raise ValueError(", ".join(given))
-    if "actor_lr_scale" in given:
-        model.actor_lr_scale = float(given["actor_lr_scale"])
-    if "actor_lr_ramp_steps" in given:
-        model.actor_lr_ramp_steps = int(given["actor_lr_ramp_steps"])
+    RQError (naming where they apply: ``applies_to``) for any other model."""
+    given = [k for k in ACTOR_SCHEDULE_KEYS if hp.get(k) is not None]
+    if given and not isinstance(model, HookedSAC):
+        raise RQError(f"{', '.join(given)} applies to {applies_to} only; remove it from --hp")
+    for key, cast in zip(ACTOR_SCHEDULE_KEYS, (float, int), strict=True):
+        if key in given:
+            setattr(model, key, cast(hp[key]))
