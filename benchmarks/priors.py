@@ -208,7 +208,7 @@ def shipped_table(priors_dir: Path) -> list[str]:
         "path; its card (`.json` beside it) has the command, periodic evaluations and notes. "
         "Evaluation: 200 deterministic episodes, seeds 1000000 + i, the basic reward.",
         "",
-        "| zip | env | steps trained / planned | train wall time | success | basic return | metric |",
+        "| zip | env | steps of the zip / run trained / planned | train wall time | success | basic return | metric |",
         "|---|---|---|---|---|---|---|",
     ]
     for card_path in sorted(priors_dir.glob("*/*.json")):
@@ -217,7 +217,8 @@ def shipped_table(priors_dir: Path) -> list[str]:
         wall = card.get("train_wall_time_s")
         zip_path = card_path.with_suffix(".zip").relative_to(priors_dir.parent)
         lines.append(
-            f"| `{zip_path}` | {card['env_id']} | {card['trained_steps_at_least']} / "
+            f"| `{zip_path}` | {card['env_id']} | {card.get('zip_steps') or '-'} / "
+            f"{card['trained_steps_at_least']} / "
             f"{card.get('planned_steps') or '-'} | {f'{wall:.0f} s' if wall else '-'} | "
             f"{pct(ev['success_rate'])} | {ev['basic_return'][0]:.2f} ± {ev['basic_return'][1]:.2f} | "
             f"{metric} {ev[metric][0]:.3f} ± {ev[metric][1]:.3f} |"

@@ -12,7 +12,9 @@ The zip is the run's ``best_model.zip`` (the best periodic evaluation) when ther
 its ``model.zip`` (``--model final``: always ``model.zip``); it is loaded back through rq's
 safe path before it is written, and shipped
 without its optimizers' running state (:func:`strip_optimizer_state`: about half the bytes).
-``--strip ZIP [ZIP ...]`` does only that to zips already shipped.
+``--strip ZIP [ZIP ...]`` does only that to zips already shipped. The card's ``zip_steps`` is
+the steps the zip itself trained (a best checkpoint is earlier than the run's end,
+``trained_steps_at_least``); ``--zip-steps`` fills it in every shipped card from its zip.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from rqcli.evaluation import EVAL_SEED, evaluate
 from rqcli.io_utils import atomic_write_json
 from rqcli.serialization import file_hash, load_model
 from rqcli.tasks import get_task
+from rqcli.zipdata import read_zip_data
 
 PRIORS = ROOT.parent / "priors"
 
@@ -84,7 +87,22 @@ def main() -> None:
         help="best: the run's best_model.zip where there is one; final: its model.zip "
         "(for a run whose last model evaluates better than its best periodic checkpoint)",
     )
+    ap.add_argument(
+        "--zip-steps",
+        action="store_true",
+        help="fill every shipped card's zip_steps from its zip (no evaluation) and rewrite priors.md",
+    )
     args = ap.parse_args()
+    if args.zip_steps:
+        for card_path in sorted(PRIORS.glob("*/*.json")):
+            card = load_json(card_path, {})
+            offset = int((card.get("init_from") or {}).get("source_timesteps", 0))
+            done = read_zip_data(card_path.with_suffix(".zip")).get("num_timesteps")
+            card["zip_steps"] = offset + int(done) if done is not None else None
+            atomic_write_json(card_path, card)
+            print(f"{card_path}: zip_steps {card['zip_steps']}")
+        write_markdown(load_json(RESULTS / "priors.json", {}))
+        return
     if args.strip:
         for path in args.strip:
             b, a = strip_optimizer_state(path)
@@ -134,6 +152,8 @@ def main() -> None:
         "trained_steps_at_least": max((int(k) for k in evals), default=None)
         if source.name == "best_model.zip"
         else offset + int(config.get("timesteps") or 0),
+        # the steps this zip itself was trained (a best checkpoint is earlier than the run's end)
+        "zip_steps": offset + int(model.num_timesteps),
         "sha256": file_hash(out_dir / f"{algo}.zip"),
         "this_zip": f"{source.name} of the run"
         + (" (the best periodic evaluation)" if source.name == "best_model.zip" else ""),
