@@ -73,6 +73,14 @@ def strip_optimizer_state(path: Path) -> tuple[int, int]:
     return before, path.stat().st_size
 
 
+def zip_steps(path: Path, init_from: dict | None) -> int | None:
+    """The steps the zip itself trained, counted from an ``--init-from`` source's steps (a best
+    checkpoint is earlier than its run's end); read from the zip's JSON data, never a pickle."""
+    done = read_zip_data(path).get("num_timesteps")
+    offset = int((init_from or {}).get("source_timesteps", 0))
+    return offset + int(done) if done is not None else None
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("run", type=Path, nargs="?")
@@ -96,9 +104,7 @@ def main() -> None:
     if args.zip_steps:
         for card_path in sorted(PRIORS.glob("*/*.json")):
             card = load_json(card_path, {})
-            offset = int((card.get("init_from") or {}).get("source_timesteps", 0))
-            done = read_zip_data(card_path.with_suffix(".zip")).get("num_timesteps")
-            card["zip_steps"] = offset + int(done) if done is not None else None
+            card["zip_steps"] = zip_steps(card_path.with_suffix(".zip"), card.get("init_from"))
             atomic_write_json(card_path, card)
             print(f"{card_path}: zip_steps {card['zip_steps']}")
         write_markdown(load_json(RESULTS / "priors.json", {}))
@@ -152,8 +158,7 @@ def main() -> None:
         "trained_steps_at_least": max((int(k) for k in evals), default=None)
         if source.name == "best_model.zip"
         else offset + int(config.get("timesteps") or 0),
-        # the steps this zip itself was trained (a best checkpoint is earlier than the run's end)
-        "zip_steps": offset + int(model.num_timesteps),
+        "zip_steps": zip_steps(source, init),
         "sha256": file_hash(out_dir / f"{algo}.zip"),
         "this_zip": f"{source.name} of the run"
         + (" (the best periodic evaluation)" if source.name == "best_model.zip" else ""),
