@@ -35,6 +35,7 @@ from rqcli.inputs import infer_task, run_config
 from rqcli.omega import (
     check_addon_offset,
     default_knob,
+    learned_alpha_hat_start,
     parse_alpha_hat,
     resolve_addon_offset,
     resolve_omega_prime,
@@ -217,16 +218,9 @@ def customize(
     hp_all["addon_offset"] = resolve_addon_offset(offset_spec, task, scale)
     if hp_all.get("alpha_hat") == "omega":
         hp_all["alpha_hat"] = scale.omega_prime  # tied: a zero add-on is then the prior exactly
-    if algo == "residual-sac" and a_hat == "auto":
-        from rqcli.algos.residual_sac import warm_omega_prime
-
-        # a learned alpha_hat starts at the first step's omega'_t (pi_hat = pi there) and aims
-        # at SB3's -dim(A): the prior's own entropy as the target lost parking in 3 of 3 runs
-        # (docs/method.md, "Residual SAC"); recorded as auto_<start>
-        start = warm_omega_prime(
-            scale.omega_prime, hp_all.get("warmstart_steps", 0), hp_all.get("warmstart_scale", 1)
-        )
-        hp_all["alpha_hat"] = f"auto_{start:.6g}"
+    start = learned_alpha_hat_start(method, hp_all, scale.omega_prime, prior_obj, s.omega)
+    if not discrete and a_hat == "auto" and start is not None:
+        hp_all["alpha_hat"] = f"auto_{start:.6g}"  # recorded as SB3's auto_<start>
     total = int(s.timesteps if s.timesteps is not None else hp_all.get("n_timesteps", 1e5))
     hp_all["n_timesteps"] = total
     if s.eval_every is not None and s.eval_points is not None:

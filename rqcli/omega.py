@@ -192,6 +192,33 @@ def default_knob(method: str, prior: PriorPolicy, given: dict) -> dict:
     return {"omega_prime": "auto", "alpha_hat": "omega"}
 
 
+def learned_alpha_hat_start(
+    method: str, hp: dict, omega_prime: float, prior: PriorPolicy, omega: float = 1.0
+) -> float | None:
+    """Where a learned alpha_hat (``auto``, SAC-based methods) starts, or None for SB3's 1.0
+    (docs/method.md, "Residual SAC"):
+
+    - residual: the first step's omega'_t, so that pi_hat = pi there;
+    - greedy and RL full whose actor starts as the prior's (``init_actor=prior``): the prior's
+      own temperature alpha (full: omega * alpha, its reward being omega r + r_R). SB3's 1.0 is
+      40x Humanoid's alpha and made greedy drop the prior's gait within 8k steps
+      (benchmarks/results/reproduce-humanoid.md);
+    - a fresh actor (greedy, full): SB3's 1.0, as any new SAC run.
+    """
+    if method == "residual":
+        from rqcli.algos.residual_sac import warm_omega_prime
+
+        return warm_omega_prime(
+            omega_prime, hp.get("warmstart_steps", 0), hp.get("warmstart_scale", 1)
+        )
+    if hp.get("init_actor") != "prior":
+        return None
+    alpha = prior.entropy_temperature()
+    # full: omega r + r_R, the prior's alpha scaled with r; greedy: r_R, the prior's alpha
+    scale = float(omega) if method == "full" else 1.0
+    return scale * alpha if alpha is not None else float(omega_prime)
+
+
 def termination_offset(task: Task, scale: PriorScale) -> float:
     """The constant c added to r_R for training so that ending an episode never pays where the
     prior avoids ending it, and never costs where the prior seeks it (docs/method.md, "The

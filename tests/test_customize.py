@@ -912,3 +912,31 @@ def test_learned_alpha_hat_start_and_target(tmp_path, priors, alpha_hat, warm, s
     assert "target_entropy" not in cfg["hyperparams"]
     recorded = cfg["hyperparams"]["alpha_hat"]
     assert recorded.startswith("auto_") and float(recorded[5:]) == pytest.approx(start)
+
+
+@pytest.mark.parametrize(
+    "method, init_actor, omega, start",
+    [
+        ("greedy", "prior", 1.0, 0.03),  # the prior's alpha, not SB3's 1.0
+        ("full", "prior", 2.0, 0.06),  # omega x alpha: full's reward is omega r + r_R
+        ("greedy", "fresh", 1.0, 1.0),  # a fresh actor: SB3's start
+    ],
+)
+@pytest.mark.filterwarnings("ignore::UserWarning")  # an untrained prior: no preference to weigh
+def test_baselines_learned_temperature_starts_at_the_priors_alpha(
+    tmp_path, method, init_actor, omega, start
+):
+    """Greedy and RL full whose actor starts as the prior's start a learned alpha_hat at the
+    prior's alpha (SB3's 1.0 was 40x Humanoid's and cost greedy the gait); recorded as auto_<x>."""
+    model = sac_model(ent_coef="auto_0.03")
+    prior_path = save(model, tmp_path / "prior.zip")
+    hp = {"policy_kwargs": "dict(net_arch=[16, 16])", "use_sde": False, "init_actor": init_actor,
+          "learning_starts": 1000, "alpha_hat": "auto"}  # fmt: skip
+    result = customize(
+        prior_path, MC_ADDON, task="mountaincar", method=method, timesteps=50, omega=omega,
+        omega_prime=0.1, out=tmp_path / "run", eval_episodes=0, progress=False, hp=hp,
+    )  # fmt: skip
+    trained = load_model(result.model_path, MOUNTAINCAR)
+    assert float(th.exp(trained.log_ent_coef.detach())) == pytest.approx(start, rel=1e-5)
+    recorded = _config(result.run_dir)["hyperparams"]["alpha_hat"]
+    assert recorded == ("auto" if start == 1.0 else f"auto_{start:.6g}")
