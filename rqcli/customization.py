@@ -218,9 +218,10 @@ def customize(
     hp_all["addon_offset"] = resolve_addon_offset(offset_spec, task, scale)
     if hp_all.get("alpha_hat") == "omega":
         hp_all["alpha_hat"] = scale.omega_prime  # tied: a zero add-on is then the prior exactly
-    start = learned_alpha_hat_start(method, hp_all, scale.omega_prime, prior_obj, s.omega)
-    if not discrete and a_hat == "auto" and start is not None:
-        hp_all["alpha_hat"] = f"auto_{start:.6g}"  # recorded as SB3's auto_<start>
+    if a_hat == "auto":  # continuous only (parse_alpha_hat); SB3's -dim(A) stays the target
+        start = learned_alpha_hat_start(method, hp_all, scale.omega_prime, prior_obj, s.omega)
+        if start is not None:
+            hp_all["alpha_hat"] = f"auto_{start:.6g}"  # recorded as SB3's auto_<start>
     total = int(s.timesteps if s.timesteps is not None else hp_all.get("n_timesteps", 1e5))
     hp_all["n_timesteps"] = total
     if s.eval_every is not None and s.eval_points is not None:
