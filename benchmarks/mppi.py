@@ -158,6 +158,7 @@ def quality(args) -> dict:
         omega_prime=w,
         max_steps=args.max_steps,
         iterations=args.iterations,
+        threads=args.threads,
     )
     t1 = time.time()
     res = plan(task, prior, addon, settings, episodes=args.episodes, seed=args.seed)
@@ -250,15 +251,23 @@ def main() -> None:
     ap.add_argument("--noise-std", type=float, default=0.3)
     ap.add_argument("--lam", type=float, default=1.0)
     ap.add_argument("--iterations", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=2, help="mujoco.rollout threads (quality)")
     ap.add_argument("--seed", type=int, default=EVAL_SEED, help="episode i is seeded seed + i")
+    ap.add_argument(
+        "--out",
+        default=OUT_JSON.name,
+        help="results file under benchmarks/results (its .md is rendered beside it); one "
+        "file per concurrent process",
+    )
     args = ap.parse_args()
+    out_json = RESULTS / args.out
     result = speed(args) if args.what == "speed" else quality(args)
-    old = json.loads(OUT_JSON.read_text()) if OUT_JSON.exists() else []
+    old = json.loads(out_json.read_text()) if out_json.exists() else []
     # a new speed measurement replaces the old one; quality runs accumulate (one per setting)
     old = [r for r in old if not (r["kind"] == "speed" == result["kind"])]
     results = [*old, result]
-    atomic_write_json(OUT_JSON, results)
-    atomic_write_text(RESULTS / "mppi.md", render(results))
+    atomic_write_json(out_json, results)
+    atomic_write_text(out_json.with_suffix(".md"), render(results))
 
 
 if __name__ == "__main__":

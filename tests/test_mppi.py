@@ -147,3 +147,15 @@ def test_mppi_settings_refuse_bad_values(kwargs, message):
 def test_mppi_refuses_a_discrete_task(mc_prior):
     with pytest.raises(RQError, match="MPPI planner needs continuous"):
         plan("cartpole", mc_prior, None, MPPISettings())
+
+
+def test_plan_mppi_on_parking_restores_into_its_simulator(tmp_path):
+    # parking's env class is built by a factory: every env made must share one class, or the
+    # real env's snapshot cannot be restored into the planner's copy (a bug once)
+    prior = save(sac_model(seed=0, task="parking"), tmp_path / "sac.zip")
+    kw = dict(samples=4, horizon=3, omega_prime=0.1, max_steps=2)
+    a = plan("parking", prior, None, MPPISettings(**kw), episodes=1, seed=0)
+    b = plan("parking", prior, None, MPPISettings(**kw), episodes=1, seed=0)
+    assert a["summary"]["planner"]["planner"] == "mppi"
+    assert [e["addon_return"] for e in a["episodes"]] == [e["addon_return"] for e in b["episodes"]]
+    assert a["episodes"][0]["length"] == 2

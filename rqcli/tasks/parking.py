@@ -20,6 +20,8 @@ Add-on: -1 on each step where the car's 5 m x 2 m outline intersects either of t
 
 from __future__ import annotations
 
+import functools
+
 import gymnasium as gym
 import numpy as np
 
@@ -51,14 +53,38 @@ CAR_LENGTH, CAR_WIDTH = 5.0, 2.0
 LINE_LENGTH, LINE_WIDTH, LINE_OFFSET = 8.0, 0.1, 2.0
 
 
+@functools.cache  # one class for every env made: a snapshot restores only into its own class
 def _paper_parking_class():
+    from highway_env.envs.common.observation import KinematicsGoalObservation
     from highway_env.envs.parking_env import ParkingEnv
 
+    class GoalObservation(KinematicsGoalObservation):
+        """highway-env's goal observation without its per-call pandas DataFrames (~90 % of a
+        parking step, observed 4 times per step): the same features / scales, in numpy."""
+
+        def observe(self):
+            vehicle = self.observer_vehicle
+            if not vehicle:
+                return super().observe()
+            ego, goal = vehicle.to_dict(), vehicle.goal.to_dict()
+            obs = np.array([ego[f] for f in self.features], dtype=np.float64) / self.scales
+            desired = np.array([goal[f] for f in self.features], dtype=np.float64) / self.scales
+            return {"observation": obs, "achieved_goal": obs.copy(), "desired_goal": desired}
+
     class PaperParkingEnv(ParkingEnv):
-        """highway-env's ParkingEnv with the paper's 15 bays per row."""
+        """highway-env's ParkingEnv with the paper's 15 bays per row and a numpy observation."""
 
         def _create_road(self, spots: int = BAYS_PER_ROW) -> None:
             super()._create_road(spots=BAYS_PER_ROW)
+
+        def define_spaces(self) -> None:
+            super().define_spaces()
+            for name, config in (
+                ("observation_type", self.config["observation"]),
+                ("observation_type_parking", self.PARKING_OBS["observation"]),
+            ):
+                if getattr(self, name).__class__ is KinematicsGoalObservation:
+                    setattr(self, name, GoalObservation(self, **config))
 
     return PaperParkingEnv
 
