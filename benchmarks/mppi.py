@@ -26,6 +26,7 @@ import json
 import os
 import platform
 import time
+from pathlib import Path
 
 import numpy as np
 from common import RESULTS
@@ -179,9 +180,75 @@ def quality(args) -> dict:
     }
 
 
+def _setting(r: dict) -> tuple:
+    """What makes two quality runs the same experiment (the rollout threads do not change a
+    plan: every sample's physics is the same on any thread)."""
+    planner = {k: v for k, v in r["planner"].items() if k != "threads"}
+    return r["task"], r["prior"], r["max_steps"], json.dumps(planner, sort_keys=True)
+
+
+def render_pooled(results: list[dict]) -> list[str]:
+    """One table per setting run one episode per process (``--episodes 1 --seed S``, e.g.
+    spread over sessions): the episodes pooled, each beside the prior's on the same seed."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in results:
+        if r["kind"] == "quality" and r["episodes"] == 1:
+            groups.setdefault(_setting(r), []).append(r)
+    lines = []
+    for (task, prior, _, _), runs in groups.items():
+        if len(runs) < 2:
+            continue
+        runs = sorted(runs, key=lambda r: r.get("seed", EVAL_SEED))
+        metric = get_task(task).metrics[0].name
+        s = runs[0]["planner"]
+        lines += [
+            "",
+            f"## Pooled: {task}, {len(runs)} episodes, one per run (seeds "
+            + ", ".join(str(r.get("seed", EVAL_SEED)) for r in runs)
+            + ")",
+            "",
+            f"Planner: K {s['samples']}, H {s['horizon']}, {s.get('iterations', 1)} "
+            f"iteration(s), lambda {s['lam']}, noise {s['noise_std']}, omega' "
+            f"{s['omega_prime']:.4g}, gamma {s['gamma']:.3g}; prior `{prior}`.",
+            "",
+            f"| seed | prior basic | MPPI basic | MPPI / prior | prior {metric} | MPPI {metric} "
+            "| MPPI success |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        rows = []
+        for r in runs:
+            p, m = r["prior_summary"], r["mppi_summary"]
+            pb, mb = p["basic_return"]["mean"], m["basic_return"]["mean"]
+            pm, mm = p[metric]["mean"], m[metric]["mean"]
+            rows.append((pb, mb, pm, mm, m.get("success_rate") or 0.0))
+            lines.append(
+                f"| {r.get('seed', EVAL_SEED)} | {pb:.1f} | {mb:.1f} | {100 * mb / pb:.1f} % | {pm:.4g} | "
+                f"{mm:.4g} | {100 * (m.get('success_rate') or 0):.0f} % |"
+            )
+        a = np.asarray(rows)
+        lines += [
+            f"| **mean** | {a[:, 0].mean():.1f} | {a[:, 1].mean():.1f} | "
+            f"{100 * a[:, 1].mean() / a[:, 0].mean():.1f} % | {a[:, 2].mean():.4g} | "
+            f"{a[:, 3].mean():.4g} | {100 * a[:, 4].mean():.0f} % |",
+            "",
+            f"{metric} above the prior's in {int((a[:, 3] > a[:, 2]).sum())} of {len(a)} "
+            f"episodes (mean difference {np.mean(a[:, 3] - a[:, 2]):+.4g}, std "
+            f"{np.std(a[:, 3] - a[:, 2]):.3g}); basic return >= 90 % of the prior's in "
+            f"{int((a[:, 1] >= 0.9 * a[:, 0]).sum())} of {len(a)}.",
+        ]
+    return lines
+
+
 def render(results: list[dict]) -> str:
     lines = ["# Residual MPPI (`rq plan --planner mppi`)", "", "Written by `benchmarks/mppi.py`."]
+    lines += render_pooled(results)
+    counts: dict[tuple, int] = {}
     for r in results:
+        if r["kind"] == "quality" and r["episodes"] == 1:
+            counts[_setting(r)] = counts.get(_setting(r), 0) + 1
+    for r in results:
+        if r["kind"] == "quality" and r["episodes"] == 1 and counts[_setting(r)] > 1:
+            continue  # in its pooled table above
         if r["kind"] == "speed":
             lines += [
                 "",
@@ -233,8 +300,8 @@ def render(results: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def rerender() -> None:
-    atomic_write_text(RESULTS / "mppi.md", render(json.loads(OUT_JSON.read_text())))
+def rerender(out_json: Path = OUT_JSON) -> None:
+    atomic_write_text(out_json.with_suffix(".md"), render(json.loads(out_json.read_text())))
 
 
 def main() -> None:
