@@ -166,6 +166,25 @@ def test_parking_matches_the_paper():
     assert info["rq_episode"]["no_violation"] == 0.0 and info["rq_episode"]["violations"] >= 1
 
 
+def test_parking_observation_equals_highway_envs():
+    # rq's numpy goal observation against highway-env's pandas one, along a random episode
+    from highway_env.envs.common.observation import KinematicsGoalObservation
+
+    env = make_env(TASKS["parking"], monitor=False)
+    env.reset(seed=3)
+    base, rng = env.unwrapped, np.random.default_rng(0)
+    for obs_type in (base.observation_type, base.observation_type_parking):
+        assert type(obs_type).__name__ == "GoalObservation"
+    for _ in range(30):
+        for obs_type in (base.observation_type, base.observation_type_parking):
+            ours, theirs = obs_type.observe(), KinematicsGoalObservation.observe(obs_type)
+            for key in theirs:
+                np.testing.assert_array_equal(ours[key], theirs[key])
+        *_, term, trunc, _ = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+        if term or trunc:
+            break
+
+
 def test_parking_geometry():
     # car 2 m to the side of the bay centre, parallel: overlaps the line; 4 m away: clear
     assert touches_bay_lines((0.0, 2.0), 0.0, (0.0, 0.0), 0.0)
