@@ -187,17 +187,20 @@ def _setting(r: dict) -> tuple:
     return r["task"], r["prior"], r["max_steps"], json.dumps(planner, sort_keys=True)
 
 
-def render_pooled(results: list[dict]) -> list[str]:
-    """One table per setting run one episode per process (``--episodes 1 --seed S``, e.g.
-    spread over sessions): the episodes pooled, each beside the prior's on the same seed."""
+def _pooled_groups(results: list[dict]) -> dict[tuple, list[dict]]:
+    """Settings run one episode per process (``--episodes 1 --seed S``, e.g. spread over
+    sessions) at least twice -> their runs."""
     groups: dict[tuple, list[dict]] = {}
     for r in results:
         if r["kind"] == "quality" and r["episodes"] == 1:
             groups.setdefault(_setting(r), []).append(r)
+    return {k: runs for k, runs in groups.items() if len(runs) > 1}
+
+
+def render_pooled(groups: dict[tuple, list[dict]]) -> list[str]:
+    """One table per pooled setting: its episodes, each beside the prior's on the same seed."""
     lines = []
     for (task, prior, _, _), runs in groups.items():
-        if len(runs) < 2:
-            continue
         runs = sorted(runs, key=lambda r: r.get("seed", EVAL_SEED))
         metric = get_task(task).metrics[0].name
         s = runs[0]["planner"]
@@ -241,13 +244,11 @@ def render_pooled(results: list[dict]) -> list[str]:
 
 def render(results: list[dict]) -> str:
     lines = ["# Residual MPPI (`rq plan --planner mppi`)", "", "Written by `benchmarks/mppi.py`."]
-    lines += render_pooled(results)
-    counts: dict[tuple, int] = {}
+    groups = _pooled_groups(results)
+    lines += render_pooled(groups)
+    pooled = {id(r) for runs in groups.values() for r in runs}
     for r in results:
-        if r["kind"] == "quality" and r["episodes"] == 1:
-            counts[_setting(r)] = counts.get(_setting(r), 0) + 1
-    for r in results:
-        if r["kind"] == "quality" and r["episodes"] == 1 and counts[_setting(r)] > 1:
+        if id(r) in pooled:
             continue  # in its pooled table above
         if r["kind"] == "speed":
             lines += [
