@@ -15,6 +15,7 @@ channels from ``info["rq_episode"]``. Observations and actions pass through unto
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import gymnasium as gym
@@ -49,6 +50,10 @@ class RewardChannels(gym.Wrapper, gym.utils.RecordConstructorArgs):
             addon_offset=addon_offset,
         )
         gym.Wrapper.__init__(self, env)
+        # highway-env builds a new, unseeded action space at every reset, so a seed given to
+        # env.action_space was lost at the next reset; the wrapper keeps its own copy (equal
+        # to the env's): same seed, same sampled actions, across resets
+        self.action_space = copy.deepcopy(env.action_space)
         if channel not in CHANNELS:
             raise RQError(
                 f"unknown reward channel '{channel}'; choose one of {', '.join(CHANNELS)}"

@@ -9,6 +9,7 @@ from gymnasium.utils.env_checker import check_env
 from rqcli.addons import load_addon
 from rqcli.channels import RewardChannels, make_env
 from rqcli.errors import RQError
+from rqcli.serialization import load_prior
 from rqcli.tasks import TASKS, get_task
 from rqcli.tasks.parking import basic_from_obs, touches_bay_lines
 
@@ -252,3 +253,25 @@ def test_monitor_outside_channels_records_the_returned_channel():
     assert info["episode"]["l"] == info["rq_episode"]["length"]
     # the recorded return is the add-on channel, not the basic one (far from it here)
     assert abs(info["episode"]["r"] - info["rq_episode"]["basic_return"]) > 1.0
+
+
+def test_seeded_action_space_repeats_across_resets_on_highway_env():
+    # highway-env re-creates its action space at reset: a seed set before reset used to be
+    # lost, so the auto omega' measured on parking changed from run to run (0.061-0.068)
+    from rqcli.omega import measure_prior_scale
+
+    task, addon = get_task("parking"), load_addon("rewards/parking_bay_lines.yaml")
+
+    def samples():
+        env = make_env(task, addon, channel="addon", monitor=False)
+        env.action_space.seed(3)
+        out = []
+        for s in range(3):
+            env.reset(seed=s)
+            out += [env.action_space.sample() for _ in range(4)]
+        return np.stack(out)
+
+    assert np.array_equal(samples(), samples())
+    prior = load_prior("priors/parking/sac.zip", task)
+    a, b = (measure_prior_scale(prior, task, addon, "auto", "auto", steps=300) for _ in "ab")
+    assert a.omega_prime == b.omega_prime and a.prior_entropy == b.prior_entropy
