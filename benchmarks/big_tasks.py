@@ -320,6 +320,18 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
     return "\n".join(lines) + "\n"
 
 
+def finish_axis(ax, key: str, label: str, prior: dict, prior_label: str) -> None:
+    """One curve panel's prior line (dashed), limits, labels and grid."""
+    base = prior.get("success_rate") if key == "success" else prior[key]["mean"]
+    if base is not None:
+        ax.axhline(base, color="black", ls="--", lw=1, label=prior_label)
+    if key == "success":
+        ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel(label)
+    ax.grid(alpha=0.3)
+
+
 def _plot(curves, metric, prior, root, name, args) -> None:
     import matplotlib
 
@@ -337,14 +349,7 @@ def _plot(curves, metric, prior, root, name, args) -> None:
             xs = [r["timesteps"] for r in rows if r.get(key) is not None]
             ys = [r[key] for r in rows if r.get(key) is not None]
             ax.plot(xs, ys, marker="o", ms=3, label=m)
-        base = prior.get("success_rate") if key == "success" else prior[key]["mean"]
-        if base is not None:
-            ax.axhline(base, color="black", ls="--", lw=1, label=f"prior, {args.episodes} episodes")
-        if key == "success":
-            ax.set_ylim(-0.02, 1.02)
-        ax.set_xlabel("env steps")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
+        finish_axis(ax, key, label, prior, f"prior, {args.episodes} episodes")
     axes[0].legend(fontsize=8)
     fig.suptitle(
         f"{args.task}: deterministic evaluations on {args.curve_episodes} fixed episodes (step 0: "
