@@ -193,6 +193,24 @@ def _curve(path: Path) -> list[dict]:
     return read_curve(path) if path.exists() else []
 
 
+def kept_task(row: dict, floor: float | None) -> bool:
+    """Whether an evaluation row kept the basic task: success >= ``floor`` (None: always)."""
+    return floor is None or (row.get("success") is not None and row["success"] >= floor - 1e-9)
+
+
+def best_kept_improvement(curves, metric: str, p_metric: float, sign: float, floor) -> float:
+    """The largest ``sign * (metric - prior's)`` over the rows that kept the task; 0 if none."""
+    return max(
+        (
+            sign * (r[metric] - p_metric)
+            for c in curves
+            for r in c
+            if r.get(metric) is not None and kept_task(r, floor)
+        ),
+        default=0.0,
+    )
+
+
 def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
     from rqcli.eval_curve import steps_to_target
 
@@ -211,16 +229,7 @@ def report(args, root: Path, methods: list[str], name: str, wall: float) -> str:
     floor = None if p_success is None else p_success - 0.02
     # the best improvement among evaluations that kept the task (a policy that has not learnt
     # to reach the goal yet scores n_neg = 0: no improvement)
-    best = max(
-        (
-            sign * (r[metric] - p_metric)
-            for c in curves.values()
-            for r in c
-            if r.get(metric) is not None
-            and (floor is None or (r.get("success") is not None and r["success"] >= floor))
-        ),
-        default=0.0,
-    )
+    best = best_kept_improvement(curves.values(), metric, p_metric, sign, floor)
     target = p_metric + sign * 0.9 * best
     lines = [
         f"# Customizing a strong prior: {args.task}",

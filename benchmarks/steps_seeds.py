@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 
-from big_tasks import METRIC, RUNS, _curve, finish_axis
+from big_tasks import METRIC, RUNS, _curve, best_kept_improvement, finish_axis, kept_task
 from common import RESULTS
 
 from rqcli.eval_curve import steps_to_target
@@ -26,8 +27,14 @@ from rqcli.io_utils import atomic_write_text
 
 
 def mean_curve(curves: list[list[dict]], keys: tuple[str, ...]) -> list[dict]:
-    """Row i = the mean over seeds of row i (timesteps: seed 0's); as long as the shortest."""
+    """Row i = the mean over seeds of row i (timesteps: seed 0's); as long as the shortest.
+    Every row but the last (the end-of-training evaluation, which can overshoot the budget by
+    a few vec-env steps) must be at the same step in every seed: one schedule."""
     n = min(len(c) for c in curves)
+    for i in range(n - 1):
+        steps = {c[i]["timesteps"] for c in curves}
+        if len(steps) > 1:
+            raise ValueError(f"the curves' evaluation {i} is at different steps {sorted(steps)}")
     rows = []
     for i in range(n):
         row = {"timesteps": curves[0][i]["timesteps"], "wall_time_s": None}
@@ -60,6 +67,9 @@ def main() -> None:
     metric, higher = METRIC.get(args.task, ("addon_return", True))
     sign = 1.0 if higher else -1.0
     roots = [RUNS / f"big-{args.task}-{t}" for t in tags]
+    absent = [str(r) for r in roots if not (r / "prior_eval.json").exists()]
+    if absent:
+        ap.error(f"no finished big_tasks.py run at {', '.join(absent)} (check --task and --tags)")
     prior = json.loads((roots[0] / "prior_eval.json").read_text())
     p_metric, p_success = prior[metric]["mean"], prior.get("success_rate")
     floor = None if p_success is None else p_success - 0.02
@@ -67,20 +77,24 @@ def main() -> None:
     for m, cs in per_seed.items():
         missing = [str(r) for r, c in zip(roots, cs, strict=True) if not c]
         if missing:
-            raise SystemExit(f"no eval curve for {m} in {', '.join(missing)}")
-    means = {m: mean_curve(cs, (metric, "success", "basic_return")) for m, cs in per_seed.items()}
+            ap.error(f"no eval curve for {m} in {', '.join(missing)} (check --methods)")
+    try:
+        means = {
+            m: mean_curve(cs, (metric, "success", "basic_return")) for m, cs in per_seed.items()
+        }
+    except ValueError as e:
+        ap.error(f"{e}: the tags must share one --eval-every schedule")
 
     def kept(r) -> bool:
-        return floor is None or (r.get("success") is not None and r["success"] >= floor - 1e-9)
+        return kept_task(r, floor)
 
-    best = max(
-        (sign * (r[metric] - p_metric) for c in means.values() for r in c if kept(r)),
-        default=0.0,
-    )
+    best = best_kept_improvement(means.values(), metric, p_metric, sign, floor)
     if args.target is not None:
+        if not math.isfinite(args.target):
+            ap.error(f"--target must be a finite number, got {args.target}")
         target = args.target
     elif best <= 0:
-        raise SystemExit("no mean curve beats the prior with the task kept: no target")
+        ap.error("no mean curve beats the prior with the task kept: give --target")
     else:
         target = p_metric + sign * 0.9 * best
 
@@ -118,17 +132,16 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|",
     ]
     budget = max(r["timesteps"] for c in means.values() for r in c)
+
+    def med(xs):  # the median over seeds, a seed that never reached it counting as budget + 1
+        v = statistics.median([budget + 1 if x is None else x for x in xs])
+        return "never" if v > budget else show(int(v))
+
     first_mean = {}
     for m in methods:
         first_mean[m] = steps(means[m], False)
         seeds_first = [steps(c, False) for c in per_seed[m]]
         seeds_held = [steps(c, True) for c in per_seed[m]]
-
-        def med(xs):
-            vals = [budget + 1 if x is None else x for x in xs]
-            v = statistics.median(vals)
-            return "never" if v > budget else show(int(v))
-
         vals = [r[metric] for r in means[m] if kept(r) and r.get(metric) is not None]
         bestv = (max(vals) if higher else min(vals)) if vals else None
         lines.append(
