@@ -53,13 +53,13 @@ def check_task_kept(
         text = f"{mode}: basic {c['basic_return']:.4g} vs the prior's {p['basic_return']:.4g}"
         if p["success"] is not None:
             text = (
-                f"{mode}: success {100 * c['success']:.0f}% vs the prior's {100 * p['success']:.0f}%, "
+                f"{mode}: success {100 * c['success']:.4g}% vs the prior's {100 * p['success']:.4g}%, "
                 f"basic {c['basic_return']:.4g} vs {p['basic_return']:.4g}"
             )
             if c["success"] < p["success"] - SUCCESS_DROP:
                 out["warnings"].append(
                     f"the customized policy lost the task ({mode}): success "
-                    f"{100 * c['success']:.0f}% vs the prior's {100 * p['success']:.0f}%"
+                    f"{100 * c['success']:.4g}% vs the prior's {100 * p['success']:.4g}%"
                 )
         if c["basic_return"] < p["basic_return"] - BASIC_DROP * abs(p["basic_return"]):
             out["warnings"].append(
