@@ -23,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 import io
+import warnings
 import zipfile
 from pathlib import Path
 
@@ -54,6 +55,9 @@ __all__ = [
     "read_zip_data",
     "safe_replacements",
 ]
+
+
+_SB3_OLD_DQN_NOTICE = "You are probably loading a DQN model saved with SB3 < 2.4.0"
 
 
 # ---- models ----------------------------------------------------------------------------------
@@ -89,7 +93,9 @@ def load_model(
     else:
         custom = safe_replacements(data, cls, obs_space, act_space, path)
     try:
-        model = cls.load(path, env=env, device=device, custom_objects=custom, **load_kwargs)
+        with warnings.catch_warnings():  # SB3 fixing a DQN 1.x optimizer state: no use to rq
+            warnings.filterwarnings("ignore", message=_SB3_OLD_DQN_NOTICE)
+            model = cls.load(path, env=env, device=device, custom_objects=custom, **load_kwargs)
     except RQError:
         raise
     except Exception as exc:  # noqa: BLE001

@@ -17,12 +17,15 @@ rated highest), else its final one; ``pick="final"`` / ``checkpoint=N`` choose o
 ``config.yml`` as Python-tagged ``OrderedDict`` YAML; they are read with a safe loader that
 understands only that tag. A run whose hyperparameters say ``normalize`` but whose statistics
 file is missing is refused: evaluating it on raw observations gives a different policy
-(an rl_zoo3 PPO Mountain Car agent scored 0 % instead of 100 % that way).
+(an rl_zoo3 PPO Mountain Car agent scored 0 % instead of 100 % that way). A run trained on
+another version of a task's env (gym's ``Hopper-v3``, rq's ``Hopper-v5``) is stated in one
+warning line (:class:`EnvVersionWarning`), once a process.
 """
 
 from __future__ import annotations
 
 import re
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -52,6 +55,31 @@ class ModelSource:
     def describe(self) -> str:
         norm = "on" if self.stats else "off"
         return f"{self.zip} ({self.layout} layout, observation normalization {norm})"
+
+
+class EnvVersionWarning(UserWarning):
+    """An rl_zoo3 run's env is rq's task at another version (gym's Hopper-v3, rq's Hopper-v5)."""
+
+
+_NOTED: set[str] = set()
+
+
+def env_version_note(env_id: str) -> str | None:
+    """One line when ``env_id`` is not a task's env id but names its env at another version."""
+    from rqcli.tasks import TASKS
+
+    def base(name: str) -> str:
+        return re.sub(r"-v\d+$", "", name.split(":")[-1]).lower()
+
+    if any(t.env_id == env_id for t in TASKS.values()):
+        return None
+    same = [t for t in TASKS.values() if base(t.env_id) == base(env_id)]
+    if len(same) != 1:
+        return None
+    return (
+        f"this agent was trained on {env_id}; rq's task {same[0].name} is {same[0].env_id}: "
+        "the env version differs (docs/tasks.md compares them)"
+    )
 
 
 class _ZooLoader(yaml.SafeLoader):
@@ -208,6 +236,10 @@ def resolve_source(
         stats=stats,
         normalize=_normalize_flag(hp.get("normalize")),
     )
+    note = env_version_note(source.env_id) if layout == "rl_zoo3" and source.env_id else None
+    if note and note not in _NOTED:  # once a process: a command resolves its model repeatedly
+        _NOTED.add(note)
+        warnings.warn(note, EnvVersionWarning, stacklevel=2)
     if source.normalize and source.stats is None:
         raise RQError(
             f"{zip_path} was trained with observation normalization (normalize: "

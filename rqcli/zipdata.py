@@ -6,6 +6,11 @@ a schedule's repr). :func:`safe_replacements` builds, from that metadata only, t
 ``custom_objects`` that make SB3's ``load`` skip every pickle: spaces from the task or from the
 JSON bounds, schedules as constants (``_setup_model`` rebuilds them), classes by name from a
 whitelist (SB3, sb3-contrib, rq), everything else dropped.
+
+Zips of SB3 1.x (rl_zoo3's published agents) describe a space by ``shape`` (SB3 2.x: ``_shape``)
+and numpy-printed bounds, and pickle a few numbers rq keeps (``TrainFreq``, a numpy
+``target_entropy``, schedules as ``constant_fn`` closures). Those are read by disassembling the
+pickle (:func:`pickle_literals`: opcodes listed, nothing looked up or built).
 """
 
 from __future__ import annotations
@@ -84,10 +89,45 @@ def detect_algo(data: dict[str, Any]) -> str:
     raise RQError(f"cannot tell which algorithm saved this zip (policy module '{module}')")
 
 
-def _space_signature(entry: dict[str, Any]) -> tuple:
+def _saved_shape(entry: dict[str, Any]) -> tuple[int, ...] | None:
+    """A saved space's shape: SB3 2.x writes ``_shape``, SB3 1.x (gym) ``shape``; a list or its
+    printed form (``"[4]"``, ``"(4,)"``). None when neither is readable."""
+    for key in ("_shape", "shape"):
+        value = entry.get(key)
+        if isinstance(value, str):
+            if not re.fullmatch(r"[\[(]\s*(\d+\s*,?\s*)*[\])]", value.strip()):
+                continue
+            value = [int(v) for v in re.findall(r"\d+", value)]
+        if isinstance(value, list | tuple) and all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value
+        ):
+            return tuple(value)
+    return None
+
+
+def _found(entry: dict[str, Any]) -> str:
+    keys = [k for k in entry if k not in (":serialized:", ":type:")]
+    kind = entry.get(":type:", "no :type:")
+    return f"{kind} with {', '.join(keys[:8]) or 'no fields'}"
+
+
+def _space_signature(entry: dict[str, Any], what: str, path) -> tuple:
     n = entry.get("n")
-    shape = tuple(entry.get("_shape") or ())
-    return ("discrete", int(n)) if n not in (None, "None") else ("box", shape, entry.get("dtype"))
+    if n not in (None, "None"):
+        try:
+            return ("discrete", int(n))
+        except (TypeError, ValueError):
+            raise RQError(
+                f"{path}: {what} space: no readable size in `data` (n = {n!r}; found "
+                f"{_found(entry)})"
+            ) from None
+    shape = _saved_shape(entry)
+    if shape is None:
+        raise RQError(
+            f"{path}: {what} space: no readable shape in `data` (found {_found(entry)}); "
+            "this zip's format is not one rq reads"
+        )
+    return ("box", shape, entry.get("dtype"))
 
 
 def _task_signature(space: gym.Space) -> tuple:
@@ -105,7 +145,7 @@ def check_spaces(
     ):
         if not isinstance(entry, dict):
             continue
-        saved, wanted = _space_signature(entry), _task_signature(space)
+        saved, wanted = _space_signature(entry, what, path), _task_signature(space)
         if saved[:2] != wanted[:2]:
             raise RQError(
                 f"{path} was trained with {what} space {saved[0]}{saved[1]}, but the task has "
@@ -127,12 +167,13 @@ def _parse_array(text: Any, shape: tuple) -> np.ndarray:
     )
 
 
-def space_from_json(entry: dict[str, Any], what: str) -> gym.Space:
+def space_from_json(entry: dict[str, Any], what: str, path="the zip") -> gym.Space:
     """Rebuild a Box/Discrete space from its JSON metadata (used when no task is given)."""
+    saved = _space_signature(entry, what, path)
     try:
-        if entry.get("n") not in (None, "None"):
-            return gym.spaces.Discrete(int(entry["n"]), start=int(entry.get("start", 0) or 0))
-        shape = tuple(int(v) for v in entry.get("_shape") or ())
+        if saved[0] == "discrete":
+            return gym.spaces.Discrete(saved[1], start=int(entry.get("start", 0) or 0))
+        shape = saved[1]
         dtype = np.dtype(entry.get("dtype") or "float32")
         low = _parse_array(entry.get("low_repr") or entry["low"], shape).reshape(shape)
         high = _parse_array(entry.get("high_repr") or entry["high"], shape).reshape(shape)
@@ -141,12 +182,50 @@ def space_from_json(entry: dict[str, Any], what: str) -> gym.Space:
         )
     except (KeyError, ValueError, TypeError) as exc:
         raise RQError(
-            f"cannot read the saved {what} space ({type(exc).__name__}: {exc}); pass --task T"
+            f"{path}: {what} space: cannot read its bounds in `data` ({type(exc).__name__}: "
+            f"{exc}; found {_found(entry)}); pass --task T"
         ) from None
 
 
+_MEMO_OPS = {"PROTO", "FRAME", "BINPUT", "LONG_BINPUT", "PUT", "BINGET", "LONG_BINGET", "GET"}
+
+
+def pickle_literals(entry: Any, limit: int = 1 << 16) -> list[Any]:
+    """The literal values (str, int, float, bytes) written in a ``:serialized:`` entry, in order.
+
+    The pickle is *disassembled* (``pickletools.genops``), never loaded: no global is looked up
+    and no object is built, so a payload stays inert bytes. [] when it cannot be parsed."""
+    import base64
+    import binascii
+    import pickletools
+
+    if not isinstance(entry, dict) or not isinstance(entry.get(":serialized:"), str):
+        return []
+    try:
+        blob = base64.b64decode(entry[":serialized:"].encode(), validate=False)
+        if len(blob) > limit:
+            return []
+        return [
+            arg
+            for op, arg, _ in pickletools.genops(blob)
+            if op.name not in _MEMO_OPS and isinstance(arg, str | int | float | bytes)
+        ]
+    except (ValueError, binascii.Error, UnicodeDecodeError):
+        return []
+
+
+def _constant_fn_value(entry: Any) -> float | None:
+    """The ``val`` of SB3 1.x's ``constant_fn(val)`` closure, read from the pickle's literals."""
+    literals = pickle_literals(entry)
+    floats = [v for v in literals if isinstance(v, float)]
+    if "constant_fn.<locals>.func" in literals and len(floats) == 1:
+        return floats[0]
+    return None
+
+
 def _schedule_value(entry: Any, default: float) -> float:
-    """The constant of a serialized schedule (``ConstantSchedule(val=0.0003)``), else ``default``."""
+    """The constant of a serialized schedule (``ConstantSchedule(val=0.0003)``, SB3 1.x's
+    ``constant_fn`` closure), else ``default``."""
     if isinstance(entry, int | float) and not isinstance(entry, bool):
         return float(entry)
     if isinstance(entry, dict):
@@ -157,7 +236,38 @@ def _schedule_value(entry: Any, default: float) -> float:
             m = re.search(r"val(?:ue)?=([-+0-9.eE]+)", str(v)) if v is not None else None
             if m:
                 return float(m.group(1))
+        value = _constant_fn_value(entry)
+        if value is not None:
+            return value
     return default
+
+
+def _train_freq(data: dict[str, Any]):
+    """``TrainFreq(n, unit)``: rq's record, else the literals of SB3's pickled namedtuple."""
+    from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
+
+    freq = data.get("rq_train_freq")
+    if not freq:
+        literals = pickle_literals(data.get("train_freq"))
+        ints = [v for v in literals if isinstance(v, int) and not isinstance(v, bool)]
+        units = [v for v in literals if v in ("step", "episode")]
+        ok = "TrainFreq" in literals and len(ints) == 1 and len(units) == 1
+        freq = [ints[0], units[0]] if ok else [1, "step"]
+    return TrainFreq(int(freq[0]), TrainFrequencyUnit(str(freq[1])))
+
+
+def _numpy_scalar(entry: Any) -> float | None:
+    """A pickled numpy scalar (SB3 1.x's ``target_entropy``): its dtype code and raw bytes."""
+    literals = pickle_literals(entry)
+    raw = [v for v in literals if isinstance(v, bytes)]
+    codes = [v for v in literals if isinstance(v, str) and re.fullmatch(r"[fiu][248]", v)]
+    if "scalar" not in literals or len(raw) != 1 or len(codes) != 1:
+        return None
+    order = ">" if ">" in literals else "<"
+    dtype = np.dtype(order + codes[0])
+    if len(raw[0]) != dtype.itemsize:
+        return None
+    return float(np.frombuffer(raw[0], dtype=dtype)[0])
 
 
 def _torch_whitelist() -> dict[tuple[str, str], Any]:
@@ -272,9 +382,11 @@ def safe_replacements(
         if key in specs:  # an rq schedule: rebuilt from its text (``lin_X``)
             out[key] = schedule_from_spec(specs[key])
         elif key == "observation_space":
-            out[key] = obs_space if obs_space is not None else space_from_json(entry, "observation")
+            given = obs_space
+            out[key] = given if given is not None else space_from_json(entry, "observation", path)
         elif key == "action_space":
-            out[key] = act_space if act_space is not None else space_from_json(entry, "action")
+            given = act_space
+            out[key] = given if given is not None else space_from_json(entry, "action", path)
         elif key == "policy_class":
             out[key] = policy_class(algo_cls, entry, path)
         elif key == "policy_kwargs":
@@ -288,10 +400,10 @@ def safe_replacements(
         elif key in ("replay_buffer_class", "rollout_buffer_class"):
             out[key] = _buffer_class(entry)
         elif key == "train_freq":
-            from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
-
-            freq = data.get("rq_train_freq") or [1, "step"]
-            out[key] = TrainFreq(int(freq[0]), TrainFrequencyUnit(str(freq[1])))
+            out[key] = _train_freq(data)
+        elif key == "target_entropy":  # SB3 1.x: a numpy.float32; "auto" is -dim(actions)
+            value = _numpy_scalar(entry)
+            out[key] = "auto" if value is None else value
         else:
             out[key] = None  # anything else (action noise, callbacks, ...) is dropped
     return out

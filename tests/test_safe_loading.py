@@ -4,8 +4,9 @@ Real zips (SB3 and rq models) are rewritten into hostile or old-format variants:
 - a payload pickle (``os.system("touch MARKER")``) in a ``:serialized:`` entry;
 - a policy class outside the whitelist; an embedded prior whose hash does not match;
 - a ``vecnormalize.pkl`` with a ``__reduce__`` payload;
-- spaces pickled against a ``gym`` package that is gone (what SB3 1.x zips made under gym look
-  like on today's stack: SB3 itself cannot load them).
+- spaces pickled against a ``gym`` package that is gone, in the layout of the SB3 1.0 zips
+  rl_zoo3 published (``shape``, numpy-printed bounds, SB3 1.x schedule closures): SB3 itself
+  cannot load them. The published agents themselves: tests/test_rlzoo_agents.py.
 The marker file must never appear; the old-format zip must load and act like the original.
 """
 
@@ -219,32 +220,86 @@ FAKE_GYM = {
 }
 
 
-def old_gym_zip(src: Path, dst: Path, tmp_path: Path) -> Path:
-    """Re-pickle the zip's spaces as objects of a ``gym`` package that then disappears."""
+# An rl_zoo3 agent saved by SB3 1.0 (tests/data/rl-trained-agents): its pickled schedules are
+# SB3 1.x closures (``constant_fn(0.1)``, ``constant_fn(7.77e-05)``) whose code objects no longer
+# unpickle on today's Python.
+ZOO = REPO / "tests" / "data" / "rl-trained-agents"
+REAL_1X_ZIP = ZOO / "ppo" / "MountainCarContinuous-v0_1" / "MountainCarContinuous-v0.zip"
+REAL_CARTPOLE_ZIP = ZOO / "dqn" / "CartPole-v1_1" / "CartPole-v1.zip"  # SB3 1.0's CartPole spaces
+
+
+def _printed(values) -> str:
+    """A Box bound as SB3 1.x wrote it: ``str()`` of gym's float32 array (inf as float32 max)."""
+    big = np.finfo(np.float32).max
+    return str(np.clip(np.asarray(values, dtype=np.float32), -big, big))
+
+
+def old_gym_zip(src: Path, dst: Path, tmp_path: Path, task=CARTPOLE) -> Path:
+    """Rewrite an SB3 2.x zip in the layout of the SB3 1.0 zips rl_zoo3 published: spaces
+    pickled as objects of a ``gym`` package that then disappears, described by ``shape`` (no
+    ``_shape``) and numpy-printed bounds; schedules and policy class as SB3 1.0 wrote them (taken
+    from a published zip); no SB3 2.x buffer classes; version 1.0rc0."""
     root = tmp_path / "fakegym"
     for rel, text in FAKE_GYM.items():
         (root / rel).parent.mkdir(parents=True, exist_ok=True)
         (root / rel).write_text(text)
+    with zipfile.ZipFile(REAL_1X_ZIP) as real_zip:
+        real = json.loads(real_zip.read("data"))
     sys.path.insert(0, str(root))
     try:
         import gym  # the fake one
 
         def edit(data):
-            for key in ("observation_space", "action_space"):
-                entry = data[key]
-                if entry.get("n") not in (None, "None"):
-                    obj = gym.spaces.Discrete(int(entry["n"]))
+            for key, space in zip(
+                ("observation_space", "action_space"), task.spaces(), strict=True
+            ):
+                if hasattr(space, "n"):
+                    obj = gym.spaces.Discrete(int(space.n))
+                    meta = {"n": int(space.n), "shape": [], "dtype": "int64"}
+                    meta["_np_random"] = "RandomState(MT19937)"
                 else:
-                    obj = gym.spaces.Box(entry["low"], entry["high"], entry["_shape"], "float32")
+                    shape = list(space.shape)
+                    low, high = _printed(space.low), _printed(space.high)
+                    obj = gym.spaces.Box(low, high, shape, "float32")
+                    bounded = str(np.ones(shape, dtype=bool))
+                    meta = {"dtype": str(space.dtype), "shape": shape, "low": low, "high": high}
+                    meta |= {"bounded_below": bounded, "bounded_above": bounded}
+                    meta["_np_random"] = None
                 blob = base64.b64encode(cloudpickle.dumps(obj)).decode()
-                data[key] = {**entry, ":serialized:": blob, ":type:": f"<class '{type(obj)}'>"}
+                data[key] = {":type:": f"<class '{type(obj).__module__}.{type(obj).__name__}'>"}
+                data[key] |= {":serialized:": blob, **meta}
+            for key in ("learning_rate", "lr_schedule", "clip_range", "policy_class"):
+                data[key] = real[key]
+            for key in ("rollout_buffer_class", "rollout_buffer_kwargs"):  # SB3 >= 2.1
+                data.pop(key, None)
             return data
 
-        return rewrite_data(src, dst, edit)
+        rewrite_data(src, dst, edit)
     finally:
         sys.path.remove(str(root))
         for name in [m for m in sys.modules if m == "gym" or m.startswith("gym.")]:
             del sys.modules[name]
+    return _as_sb3_1_0(dst)
+
+
+def _data(path: Path) -> dict:
+    with zipfile.ZipFile(path) as z:
+        return json.loads(z.read("data"))
+
+
+def _as_sb3_1_0(path: Path) -> Path:
+    """The version entry SB3 1.0 wrote (and no system_info.txt, which came later)."""
+    tmp = path.with_suffix(".tmp")
+    with zipfile.ZipFile(path) as zin, zipfile.ZipFile(tmp, "w") as zout:
+        for item in zin.infolist():
+            if item.filename == "system_info.txt":
+                continue
+            content = zin.read(item.filename)
+            if item.filename == "_stable_baselines3_version":
+                content = b"1.0rc0"
+            zout.writestr(item, content)
+    tmp.replace(path)
+    return path
 
 
 def test_an_old_gym_zip_loads_acts_and_customizes(tmp_path, zips):
@@ -253,9 +308,20 @@ def test_an_old_gym_zip_loads_acts_and_customizes(tmp_path, zips):
     from rqcli.customization import customize
 
     old = old_gym_zip(zips["ppo"], tmp_path / "old.zip", tmp_path)
+    data = _data(old)
+    real_ppo, real_cartpole = _data(REAL_1X_ZIP), _data(REAL_CARTPOLE_ZIP)
+    for key in ("observation_space", "action_space"):  # the published layout, field by field
+        assert data[key].keys() == real_cartpole[key].keys(), key
+        assert {k: v for k, v in data[key].items() if k != ":serialized:"} == {
+            k: v for k, v in real_cartpole[key].items() if k != ":serialized:"
+        }
+    for key in ("clip_range", "lr_schedule", "policy_class"):
+        assert data[key].keys() == real_ppo[key].keys(), key
     with pytest.raises(ModuleNotFoundError, match="gym"):
         PPO.load(old)  # what SB3 makes of it
     model = load_model(old, CARTPOLE)
+    # the schedules' constants are read from the closures' pickles (disassembled, never run)
+    assert model.clip_range(1.0) == pytest.approx(0.1) and model.learning_rate == 7.77e-05
     obs = cartpole_obs(16)
     good = load_model(zips["ppo"], CARTPOLE)
     np.testing.assert_array_equal(
