@@ -17,23 +17,31 @@ holds the env's info plus the task's features. Optional module constants ``TASK`
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import math
 import numbers
+import os
+import signal
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from rqcli.errors import RQError
 from rqcli.safe_expr import SafeExpression
+from rqcli.safe_read import load_yaml_text, read_text
 from rqcli.tasks import Task, get_task
 from rqcli.tasks.base import REWARDS_DIR
 
 BASE_NAMES = ("obs", "action", "next_obs", "info")
+MAX_ADDON_BYTES = 1024 * 1024
+# wall-clock budget of one call of a Python add-on (and 10x that for importing it)
+PY_CALL_BUDGET_S = float(os.environ.get("RQ_PY_ADDON_BUDGET_S", "5"))
 
 
 class AddonError(RQError):
@@ -62,7 +70,9 @@ class AddOn:
             if str(self.path) in text:
                 raise
             raise AddonError(f"add-on {self.path}: {text}") from None
-        except (Exception, SystemExit) as exc:  # noqa: BLE001 - user code: report, don't crash or exit
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:  # noqa: BLE001 - user code: report, don't crash or exit
             raise AddonError(f"add-on {self.path} raised {type(exc).__name__}: {exc}") from None
         return _check_value(value, self.path)
 
@@ -105,15 +115,17 @@ def _check_value(value: Any, path: Path) -> float:
 
     if isinstance(value, str | bytes):
         raise refuse()  # "3" is text, not a number: never converted
-    try:
+    try:  # user objects: __array__ / __float__ may raise anything, 10**400 overflows a float
         arr = np.asarray(value)
-    except (TypeError, ValueError):
+        if arr.dtype.kind == "O" and arr.size == 1 and isinstance(arr.reshape(-1)[0], numbers.Real):
+            arr = arr.astype(np.float64)  # e.g. a Fraction or a Decimal-like Real
+        if arr.dtype.kind not in "biuf":
+            raise refuse()
+        arr = arr.astype(np.float64)
+    except AddonError:
+        raise
+    except Exception:  # noqa: BLE001
         raise refuse() from None
-    if arr.dtype.kind == "O" and arr.size == 1 and isinstance(arr.reshape(-1)[0], numbers.Real):
-        arr = arr.astype(np.float64)  # e.g. a Fraction or a Decimal-like Real
-    if arr.dtype.kind not in "biuf":
-        raise refuse()
-    arr = arr.astype(np.float64)
     if arr.size != 1:
         raise AddonError(
             f"add-on {path} returned a value of shape {arr.shape}; it must return one number per step"
@@ -151,6 +163,25 @@ def _resolve_path(path: str | Path) -> Path:
     )
 
 
+def load_recorded_addon(
+    path: Any, task: Task | str | None, recorded_in: str, given: str | Path | None = None
+) -> AddOn:
+    """The add-on a run recorded (its config.yaml's ``addon``), loaded only if it is a YAML
+    expression: a Python add-on runs code, so it runs only when the user names it (``given``,
+    from ``--addon``, is loaded as it is)."""
+    if given is not None:
+        return load_addon(given, task)
+    if not isinstance(path, str | Path) or not str(path):
+        raise AddonError(f"{recorded_in} records an add-on that is not a path ({path!r})")
+    p = _resolve_path(path)
+    if p.suffix.lower() not in (".yaml", ".yml"):
+        raise AddonError(
+            f"{recorded_in} records the Python add-on {p}; rq runs Python add-ons only when you "
+            f"name them: pass --addon {p} if you trust it"
+        )
+    return load_addon(p, task)
+
+
 def load_addon(path: str | Path, task: Task | str | None = None) -> AddOn:
     """Load an add-on reward from ``.yaml``/``.yml`` or ``.py``; ``task`` checks names/compatibility."""
     p = _resolve_path(path)
@@ -166,10 +197,13 @@ def load_addon(path: str | Path, task: Task | str | None = None) -> AddOn:
 def _check_task(p: Path, declared: str | None, task: Task | None) -> Task | None:
     if declared is not None and not isinstance(declared, str):
         raise AddonError(f"add-on {p}: 'task' must be a task name or env id")
+    where = f"add-on {p}"
     if task is None:
-        return get_task(declared) if declared else None
+        return get_task(declared, recorded_in=where) if declared else None
+    if declared in (task.name, task.env_id):
+        return task
     # compatible when the declared task computes the same features (e.g. highway / highway-fast)
-    if declared and get_task(declared).features is not task.features:
+    if declared and get_task(declared, recorded_in=where).features is not task.features:
         raise AddonError(
             f"add-on {p} is written for task '{declared}', not '{task.name}'; pick the matching add-on or task"
         )
@@ -178,11 +212,11 @@ def _check_task(p: Path, declared: str | None, task: Task | None) -> Task | None
 
 def _load_yaml(p: Path, task: Task | None) -> AddOn:
     try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark else ""
-        raise AddonError(f"malformed YAML in {p}{where}: {getattr(exc, 'problem', exc)}") from None
+        data = load_yaml_text(read_text(p, "add-on", MAX_ADDON_BYTES), str(p))
+    except AddonError:
+        raise
+    except RQError as exc:
+        raise AddonError(str(exc)) from None
     if not isinstance(data, dict):
         raise AddonError(f"add-on {p} must be a YAML mapping with 'name' and 'expression'")
     unknown = set(data) - {"name", "task", "env", "expression", "description"}
@@ -202,7 +236,11 @@ def _load_yaml(p: Path, task: Task | None) -> AddOn:
     try:
         expr = SafeExpression(expression, names)
     except RQError as exc:
-        raise AddonError(f"add-on {p}: {exc}") from None
+        hint = ""
+        if task is None and "unknown name" in str(exc):
+            hint = " (the add-on names no task, so only obs/action/next_obs/info are known: add "
+            hint += "`task: <name>` to it or pass --task; `rq envs` lists each task's features)"
+        raise AddonError(f"add-on {p}: {exc}{hint}") from None
 
     def fn(obs, action, next_obs, info, features):
         variables = {"obs": obs, "action": action, "next_obs": next_obs, "info": info}
@@ -222,14 +260,59 @@ def _load_yaml(p: Path, task: Task | None) -> AddOn:
     )
 
 
+class _OverBudget(BaseException):
+    """Raised in a Python add-on's frame when its call ran past the budget."""
+
+
+@contextlib.contextmanager
+def _guarded(p: Path, budget: float, doing: str):
+    """Run user add-on code: ``os._exit`` raises instead of ending rq, and in the main thread a
+    SIGALRM timer stops a call that runs past ``budget`` seconds (an outer timer is restored)."""
+    real_exit = os._exit
+
+    def no_exit(code=0):
+        raise AddonError(f"add-on {p} called os._exit({code}) while {doing}")
+
+    os._exit = no_exit
+    timed = budget > 0 and threading.current_thread() is threading.main_thread()
+    if timed:
+
+        def over(signum, frame):
+            raise _OverBudget
+
+        previous = signal.signal(signal.SIGALRM, over)
+        outer, _ = signal.setitimer(signal.ITIMER_REAL, budget)
+        start = time.monotonic()
+    try:
+        yield
+    except _OverBudget:
+        raise AddonError(
+            f"add-on {p} ran past {budget:g} s while {doing}; make it faster or raise "
+            "RQ_PY_ADDON_BUDGET_S"
+        ) from None
+    finally:
+        os._exit = real_exit
+        if timed:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, previous)
+            if outer:
+                signal.setitimer(signal.ITIMER_REAL, max(outer - (time.monotonic() - start), 1e-3))
+
+
 def _load_python(p: Path, task: Task | None) -> AddOn:
+    read_text(p, "add-on", MAX_ADDON_BYTES)  # a regular text file, not a FIFO or a binary
     spec = importlib.util.spec_from_file_location(f"rq_addon_{p.stem}", p)
     if spec is None or spec.loader is None:
         raise AddonError(f"cannot load Python add-on {p}")
     module = importlib.util.module_from_spec(spec)
     try:
-        spec.loader.exec_module(module)  # runs user code by design (see the README)
-    except (Exception, SystemExit) as exc:  # noqa: BLE001 - an exit() must not end the command
+        with _guarded(p, 10 * PY_CALL_BUDGET_S, "being imported"):
+            spec.loader.exec_module(module)  # runs user code by design (see the README)
+    except AddonError:
+        raise
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:  # noqa: BLE001 - an exit() or a BaseException must not end rq
         raise AddonError(f"importing add-on {p} failed: {type(exc).__name__}: {exc}") from None
     func = getattr(module, "addon_reward", None)
     if not callable(func):
@@ -240,10 +323,11 @@ def _load_python(p: Path, task: Task | None) -> AddOn:
 
     def fn(obs, action, next_obs, info, features):
         try:
-            return func(obs, action, next_obs, {**info, **features})
-        except RQError:
+            with _guarded(p, PY_CALL_BUDGET_S, "computing a reward"):
+                return func(obs, action, next_obs, {**info, **features})
+        except (RQError, KeyboardInterrupt):
             raise
-        except Exception as exc:  # noqa: BLE001
+        except BaseException as exc:  # noqa: BLE001 - user code: report, don't crash or exit
             raise AddonError(f"add-on {p} raised {type(exc).__name__}: {exc}") from None
 
     return AddOn(

@@ -22,6 +22,7 @@ import gymnasium as gym
 
 from rqcli.addons import AddOn, load_addon
 from rqcli.errors import RQError
+from rqcli.resume_state import EpisodeLog
 from rqcli.tasks import Task, get_task
 
 CHANNELS = ("basic", "addon", "total")
@@ -166,6 +167,7 @@ def make_vec_env(
     def factory(i: int):
         def _init():
             env = make_env(task, addon, channel=channel, omega=omega, addon_offset=addon_offset)
+            env = EpisodeLog(env)  # how its episode began and went: an exact --resume rebuilds it
             if seed is not None:
                 env.action_space.seed(seed + i)
             return env

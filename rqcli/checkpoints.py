@@ -15,7 +15,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import signal
 import sys
@@ -29,8 +28,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 from rqcli.errors import RQError
 from rqcli.io_utils import atomic_dir, atomic_write_json, recover_dir
 from rqcli.replay_store import BUFFER_FILE, save_replay_buffer
+from rqcli.resume_state import RESUME_FILE, apply_pending, capture, restore
 from rqcli.run_dirs import CHECKPOINTS
 from rqcli.runs import ChannelLogger, write_curve
+from rqcli.safe_read import load_json_file
 
 __all__ = [
     "Checkpointer",
@@ -186,6 +187,7 @@ class Checkpointer(BaseCallback):
         return True
 
     def _on_rollout_start(self) -> None:
+        apply_pending(self.model)  # a resumed run's generators, where the save took them
         if self.num_timesteps - self._last >= self.every:
             self.save()
 
@@ -226,6 +228,7 @@ def save_checkpoint(
         if getattr(model, "replay_buffer", None) is not None:
             save_replay_buffer(model.replay_buffer, tmp / BUFFER_FILE)
         write_curve(tmp / "learning_curve.csv", curve)
+        atomic_write_json(tmp / RESUME_FILE, capture(model))
         state = {
             "num_timesteps": int(model.num_timesteps),
             "replay_buffer": buffer_state(model),
@@ -244,12 +247,12 @@ def read_checkpoint(ckpt_dir: Path) -> dict[str, Any] | None:
     if not (ckpt_dir / "model.zip").exists() or not state_file.exists():
         return None
     try:
-        state = json.loads(state_file.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise RQError(
-            f"{state_file} is unreadable ({exc}); the checkpoint cannot be used"
-        ) from None
-    return state if isinstance(state, dict) else None
+        state = load_json_file(state_file, "checkpoint state")
+    except RQError as exc:
+        raise RQError(f"{exc}; the checkpoint cannot be used") from None
+    if not isinstance(state, dict):
+        raise RQError(f"{state_file} is not a checkpoint's state (not a JSON object)")
+    return state
 
 
 def _buffer_steps(state: dict[str, Any]) -> str:
@@ -257,6 +260,24 @@ def _buffer_steps(state: dict[str, Any]) -> str:
     if state.get("full"):
         return f"a full buffer at slot {state.get('pos')}"
     return f"{int(state.get('pos', 0)) * int(state.get('n_envs', 1))} steps"
+
+
+def restore_in_flight(model, ckpt_dir: Path) -> None:
+    """The generators and episodes in progress of the checkpoint (``resume.json``), so the
+    resumed run makes the updates the unbroken one makes; a warning names what was not kept."""
+    path = Path(ckpt_dir) / RESUME_FILE
+    if not path.exists():
+        missed = ["the random generators and the episodes in progress (an older checkpoint)"]
+    else:
+        missed = restore(model, load_json_file(path, "checkpoint's resume state"))
+    if missed:
+        import warnings
+
+        warnings.warn(
+            f"resuming without {' and '.join(missed)}: the run continues, but not exactly as "
+            "an uninterrupted one would",
+            stacklevel=2,
+        )
 
 
 def verify_checkpoint(model, state: dict[str, Any], ckpt_dir: Path) -> None:

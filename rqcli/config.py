@@ -13,9 +13,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from rqcli.errors import RQError
+from rqcli.safe_read import load_yaml_file, load_yaml_text
 
 HP_DIR = Path(__file__).resolve().parent / "hyperparams"
 RUN_KEYS = {
@@ -35,12 +35,7 @@ _ACTIVATIONS = {"nn.ReLU": "ReLU", "nn.Tanh": "Tanh", "nn.ELU": "ELU", "nn.Leaky
 
 
 def _read_yaml(path: Path) -> dict:
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except FileNotFoundError:
-        raise RQError(f"config file not found: {path}") from None
-    except yaml.YAMLError as exc:
-        raise RQError(f"malformed YAML in {path}: {exc}") from None
+    data = load_yaml_file(path, "config file") or {}
     if not isinstance(data, dict):
         raise RQError(f"{path} must be a YAML mapping")
     return data
@@ -64,8 +59,10 @@ def parse_overrides(pairs: list[str] | None) -> dict[str, Any]:
             raise RQError(f"--hp expects key=value, got '{pair}'")
         key, _, raw = pair.partition("=")
         try:
-            out[key.strip()] = yaml.safe_load(raw)
-        except yaml.YAMLError:
+            out[key.strip()] = load_yaml_text(raw, f"--hp {key.strip()}")
+        except RQError as exc:
+            if "values" in str(exc) or "nested" in str(exc):
+                raise
             out[key.strip()] = raw
     return out
 
@@ -165,8 +162,9 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "gamma": (0.0, 1.0, False),
     "tau": (0.0, 1.0, False),
     "alpha": (0.0, 1e6, False),
-    "buffer_size": (1, 1e10, True),
-    "batch_size": (1, 1e8, True),
+    "buffer_size": (1, 1e8, True),
+    "batch_size": (1, 2**20, True),
+    "gradient_steps": (-1, 1e4, True),
     "learning_starts": (0, 1e12, True),
     "target_update_interval": (1, 1e12, True),
     "n_steps": (1, 1e8, True),
@@ -183,12 +181,14 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "noise_std": (0.0, 1e3, False),
     "critic_warmup_steps": (0, 1e12, True),
     "warmstart_steps": (0, 1e12, True),
+    "warmstart_scale": (0.0, 1e6, False),
     "eval_freq": (1, 1e12, True),
     "eval_episodes": (1, 1e6, True),
     "actor_lr_scale": (0.0, 1.0, False),
     "actor_lr_ramp_steps": (0, 1e12, True),
 }
 _POSITIVE = {
+    "warmstart_scale",
     "actor_lr_scale",
     "learning_rate",
     "gamma",
@@ -200,9 +200,54 @@ _POSITIVE = {
 }
 
 
+MAX_LAYER = 16_384  # units in one hidden layer
+MAX_NET_WEIGHTS = 50_000_000  # weights of one network (a typo, not a request, beyond this)
+
+
+def _check_train_freq(value: Any) -> None:
+    """``train_freq``: n >= 1, or ``[n, "step"|"episode"]`` (SB3's TrainFreq)."""
+    n, unit = (value, "step") if not isinstance(value, list | tuple) else (tuple(value) + ("",))[:2]
+    if isinstance(value, list | tuple) and len(value) != 2:
+        unit = ""
+    ok = isinstance(n, int | float) and not isinstance(n, bool) and np.isfinite(n)
+    ok = ok and float(n).is_integer() and 1 <= n <= 1e9 and unit in ("step", "episode")
+    if not ok:
+        raise RQError(
+            f"hyperparameter train_freq must be an integer >= 1 or [n, step|episode], got {value!r}"
+        )
+
+
+def check_net_arch(net_arch: Any) -> None:
+    """``net_arch``: a list of layer sizes (or SB3's dict of lists), each in [1, 16384], at most
+    5e7 weights per network."""
+    if net_arch is None:
+        return
+    nets = net_arch.values() if isinstance(net_arch, dict) else [net_arch]
+    for layers in nets:
+        if not isinstance(layers, list | tuple):
+            raise RQError(f"policy_kwargs net_arch must be a list of layer sizes, got {net_arch!r}")
+        for size in layers:
+            if not (type(size) is int and 1 <= size <= MAX_LAYER):
+                raise RQError(
+                    f"policy_kwargs net_arch layer sizes must be integers in [1, {MAX_LAYER}], "
+                    f"got {size!r}"
+                )
+        weights = sum(a * b for a, b in zip(layers, layers[1:], strict=False))
+        if weights > MAX_NET_WEIGHTS:
+            raise RQError(
+                f"policy_kwargs net_arch {list(layers)} has {weights:.3g} weights between its "
+                f"layers (more than {MAX_NET_WEIGHTS:.0e}); use smaller layers"
+            )
+
+
 def check_hyperparams(hp: dict[str, Any]) -> None:
     """RQError naming the first hyperparameter whose value is not a number in its range
-    (``lin_X`` schedules are checked on X)."""
+    (``lin_X`` schedules are checked on X), a private key, a malformed ``train_freq``."""
+    private = sorted(k for k in hp if str(k).startswith("_"))
+    if private:
+        raise RQError(f"hyperparameter {private[0]} is SB3's internal argument, not a setting")
+    if hp.get("train_freq") is not None:
+        _check_train_freq(hp["train_freq"])
     for key, (low, high, integer) in _RANGES.items():
         if key not in hp or hp[key] is None:
             continue
@@ -235,6 +280,7 @@ def algo_kwargs(hp: dict[str, Any], action_dim: int | None = None) -> dict[str, 
         kwargs[key] = schedule_from_spec(spec)
     if "policy_kwargs" in kwargs:
         kwargs["policy_kwargs"] = parse_policy_kwargs(kwargs["policy_kwargs"])
+        check_net_arch(kwargs["policy_kwargs"].get("net_arch"))
     for key in (
         "buffer_size",
         "batch_size",

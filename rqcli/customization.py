@@ -209,9 +209,6 @@ def customize(
     scale = resolve_omega_prime(
         hp_all.get("omega_prime", 1.0), prior_obj, task, addon_obj, a_hat, seed=s.seed
     )
-    warn_scale(scale)
-    if on_scale is not None:
-        on_scale(scale)
     hp_all["omega_prime"] = scale.omega_prime
     # residual: r_R + c with c chosen by how the task's episodes end (auto); others: as given
     offset_spec = hp_all.get("addon_offset", "auto" if method == "residual" else 0.0)
@@ -274,6 +271,9 @@ def customize(
             omega=s.omega,
             device=s.device,
         )
+        warn_scale(scale)  # once the inputs are all accepted: a refusal stays one line
+        if on_scale is not None:
+            on_scale(scale)
         curve = (
             [EvalCurve(task, addon_obj, run_dir / CURVE_FILE, eval_every, s.eval_curve_episodes)]
             if eval_every
@@ -297,6 +297,12 @@ def customize(
             extra_callbacks=curve,
         )
     result.metrics["prior_scale"] = scale.as_dict()
+    if prior_obj.algo in ("ppo", "a2c", "trpo", "bc"):
+        result.metrics["note"] = (
+            f"the {prior_obj.algo.upper()} prior stays as it is; what was learned is a residual "
+            f"Q-function over its log pi ({algo}, off-policy), so the customized model is a "
+            f"{algo} zip that carries the prior inside (docs/method.md)"
+        )
     if s.eval_episodes > 0 and method != "full":
         # the customized policy's deterministic row is the final evaluation just made
         kept = check_task_kept(
@@ -378,6 +384,7 @@ def build_model(
         # SB3's own checks of its arguments (an unknown keyword, a value it rejects)
         raise RQError(f"bad hyperparameter for {algo}: {exc}; check --hp / --config") from None
     model.rq_schedules = schedule_specs(hp)  # rebuilt from text on load (zips are never unpickled)
+    model.rq_task = task.name  # the zip names its task: `rq eval model.zip` needs no --task
     if hp.get("critic_warmup_steps"):  # SAC-based (check_method_hp)
         model.critic_warmup_steps = int(hp["critic_warmup_steps"])
     set_actor_schedule(model, hp, "SAC-based methods")

@@ -21,7 +21,7 @@ import gymnasium as gym
 from rqcli.checks import check_count, check_optional_count, check_seed
 from rqcli.errors import RQError
 from rqcli.io_utils import atomic_write_text
-from rqcli.run_dirs import check_place
+from rqcli.run_dirs import check_new_output, mark_output
 from rqcli.tasks import get_task
 
 # (prior steps, steps of each customization) per task, sized so that the CartPole demo finishes
@@ -65,8 +65,10 @@ def run_demo(
     episodes = check_count(episodes, "--episodes")
     seed = check_seed(seed)
     timesteps = check_optional_count(timesteps, "--timesteps")
-    out = check_place(out)  # a file, a path under a file, an unwritable place: refused
-    out.mkdir(parents=True, exist_ok=True)
+    # a file, under a file, unwritable, or holding what no demo wrote: refused; a demo's own
+    # earlier output is continued (its trained prior is reused)
+    out = check_new_output(out, "demo", kind="demo")
+    mark_output(out, "demo")
     prior_budget, budget = DEMO_BUDGETS.get(task_obj.name, (100_000, 50_000))
     if timesteps is not None:
         prior_budget = budget = int(timesteps)

@@ -43,6 +43,7 @@ from rqcli.errors import RQError
 from rqcli.eval_slots import EnvFactory, LocalSlot, RemoteSlot, mp_context, reset_seeded
 from rqcli.io_utils import atomic_write_json, atomic_write_text
 from rqcli.normalization import ObsNormalizer
+from rqcli.run_dirs import check_new_output
 from rqcli.runtime import configure_torch
 from rqcli.tasks import Task, get_task
 
@@ -113,12 +114,12 @@ def as_policy(model, task: Task) -> Policy:
     if isinstance(model, Policy):
         return model
     if isinstance(model, str | os.PathLike):
-        from rqcli.serialization import load_model, read_vecnormalize
+        from rqcli.serialization import load_model, model_stats
         from rqcli.sources import resolve_source
 
         source = resolve_source(model)
         loaded = load_model(source.zip, task)
-        return Policy(loaded, obs_norm=read_vecnormalize(source.stats), source=str(source.zip))
+        return Policy(loaded, obs_norm=model_stats(source.stats, loaded), source=str(source.zip))
     return Policy(model, source=type(model).__name__)
 
 
@@ -369,10 +370,11 @@ def episodes_csv(records: list[dict]) -> str:
 
 def write_eval_outputs(result: dict[str, Any], out_dir: str | os.PathLike) -> dict[str, Path]:
     """Write ``metrics.json`` (the summary, exactly) and ``episodes.csv`` atomically to ``out_dir``."""
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise RQError(f"--out {out} exists and is not a directory")
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_new_output(out_dir, "evaluation")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RQError(f"cannot create --out {out}: {exc.strerror or exc}") from None
     metrics = atomic_write_json(out / "metrics.json", result["summary"])
     csv_path = atomic_write_text(out / "episodes.csv", episodes_csv(result["episodes"]))
     return {"metrics": metrics, "episodes": csv_path}

@@ -1,7 +1,8 @@
 """Imitation priors with the ``imitation`` library: demonstrations, GAIL and BC.
 
 - ``collect_demos``: roll out an expert zip on the task (basic channel) and save the
-  trajectories in imitation's format (``imitation.data.serialize``, a HuggingFace dataset dir).
+  trajectories in imitation's format (a HuggingFace dataset dir; read back without pickles by
+  ``rqcli.demos_io``).
 - ``train_gail``: GAIL (appendix E.2, Table 3 defaults) whose generator is the expert's
   algorithm family (SAC, PPO or soft-DQN) with that family's hyperparameters for the task.
 - ``train_bc``: imitation's BC on a PPO policy, so the result is a PPO zip.
@@ -38,7 +39,9 @@ import numpy as np
 from rqcli.channels import make_vec_env
 from rqcli.checks import check_count, check_seed
 from rqcli.config import algo_kwargs, resolve_hyperparams, schedule_specs, yaml_safe
+from rqcli.demos_io import load_demos, save_demos
 from rqcli.errors import RQError
+from rqcli.run_dirs import check_new_output
 from rqcli.runs import new_run_dir, save_model_atomic, write_metrics, write_run_files
 from rqcli.serialization import detect_algo, load_model, read_zip_data
 from rqcli.tasks import Task, get_task
@@ -70,6 +73,8 @@ def collect_demos(
     task = get_task(task) if isinstance(task, str) else task
     episodes = check_count(episodes, "--episodes (demonstration episodes)")
     seed = check_seed(seed)
+    if out is not None:
+        check_new_output(out, "demonstrations")  # before the rollouts, not after
     model = load_model(expert, task)
     venv = make_vec_env(task, channel="basic", n_envs=1, seed=seed)
     trajs = rollout.rollout(
@@ -86,36 +91,6 @@ def collect_demos(
     if out is not None:
         save_demos(trajs, out)
     return trajs
-
-
-def save_demos(trajs, path: str | Path) -> Path:
-    import datasets
-    from imitation.data import serialize
-
-    datasets.disable_progress_bars()
-    path = Path(path)
-    tmp = path.parent / f".{path.name}.tmp"
-    serialize.save(tmp, trajs)
-    if path.exists():
-        import shutil
-
-        shutil.rmtree(path)
-    tmp.replace(path)
-    return path
-
-
-def load_demos(path: str | Path):
-    from imitation.data import serialize
-
-    p = Path(path)
-    if not p.exists():
-        raise RQError(
-            f"demonstrations not found: {path} (make them with `rq demos EXPERT.zip --task T --out FILE`)"
-        )
-    try:
-        return list(serialize.load(p))
-    except Exception as exc:  # noqa: BLE001
-        raise RQError(f"cannot read demonstrations {path}: {type(exc).__name__}: {exc}") from None
 
 
 def demo_stats(trajs) -> dict[str, Any]:

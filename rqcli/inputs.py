@@ -10,24 +10,24 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-import yaml
-
-from rqcli.addons import AddOn, load_addon
+from rqcli.addons import AddOn, load_addon, load_recorded_addon
 from rqcli.errors import RQError
+from rqcli.safe_read import load_yaml_file
 from rqcli.sources import ModelSource, resolve_source
 from rqcli.tasks import TASKS, Task, get_task
 
 
-def run_config(model_path: str | Path) -> dict:
-    """The rq ``config.yaml`` of a model's run ({} when there is none or it is unreadable)."""
+def _config_path(model_path: str | Path) -> Path:
     p = Path(model_path)
-    cfg = (p if p.is_dir() else p.parent) / "config.yaml"
-    if not cfg.is_file():
+    return (p if p.is_dir() else p.parent) / "config.yaml"
+
+
+def run_config(model_path: str | Path) -> dict:
+    """The rq ``config.yaml`` of a model's run ({} when there is none)."""
+    cfg = _config_path(model_path)
+    if not cfg.exists():
         return {}
-    try:
-        data = yaml.safe_load(cfg.read_text())
-    except (yaml.YAMLError, OSError, UnicodeDecodeError):
-        return {}
+    data = load_yaml_file(cfg, "run config")
     return data if isinstance(data, dict) else {}
 
 
@@ -36,7 +36,7 @@ def _base_id(env_id: str) -> str:
     return re.sub(r"-v\d+$", "", env_id.split(":")[-1]).lower()
 
 
-def task_for_env_id(env_id: str) -> Task:
+def task_for_env_id(env_id: str, recorded_in: str = "the run's args.yml") -> Task:
     """The rq task an env id was trained on: the task with that id, else the task of the same
     env at another version (rl_zoo3's gym ``Hopper-v3`` -> ``hopper``, Hopper-v5), else the id
     itself as a generic gymnasium task."""
@@ -46,15 +46,15 @@ def task_for_env_id(env_id: str) -> Task:
     same = [t for t in TASKS.values() if _base_id(t.env_id) == _base_id(env_id)]
     if len(same) == 1:
         return same[0]
-    return get_task(env_id)
+    return get_task(env_id, recorded_in=recorded_in)
 
 
 def recorded_task(source: ModelSource) -> Task | None:
     """The task a run recorded (rq's config.yaml ``task``, rl_zoo3's args.yml ``env``)."""
     if source.task:
-        return get_task(source.task)
+        return get_task(source.task, recorded_in=f"{source.run_dir or source.zip} (its config)")
     if source.layout == "rl_zoo3" and source.env_id:
-        return task_for_env_id(source.env_id)
+        return task_for_env_id(source.env_id, f"{source.run_dir or source.zip} (its args.yml)")
     return None
 
 
@@ -75,7 +75,7 @@ def infer_task(prior_path: Path, addon_path: str | Path | None, task: str | None
     if addon_path is not None:
         addon = load_addon(addon_path)
         if addon.task:
-            return get_task(addon.task)
+            return get_task(addon.task, recorded_in=f"add-on {addon.path}")
     raise RQError("cannot tell the task: pass --task T (or --env ID)")
 
 
@@ -93,7 +93,10 @@ def resolve_eval_target(
     if isinstance(addon, AddOn):
         return task_obj, addon
     if addon is None:
-        candidate = run_config(model).get("addon") or task_obj.default_addon_path
+        recorded = run_config(model).get("addon")
+        if recorded:
+            return task_obj, load_recorded_addon(recorded, task_obj, f"{_config_path(model)}")
+        candidate = task_obj.default_addon_path
         return task_obj, (load_addon(candidate, task_obj) if candidate else None)
     return task_obj, load_addon(addon, task_obj)
 
@@ -105,6 +108,10 @@ def labelled_models(items: list[str]) -> dict[str, str]:
         label, sep, path = item.partition("=")
         if not sep:
             label, path = Path(item).parent.name or Path(item).stem, item
+        elif not label.strip() or not path:
+            raise RQError(f"'{item}': give LABEL=MODEL.zip with both parts, or the bare path")
+        if label in labelled:
+            raise RQError(f"two models are labelled '{label}'; give them distinct LABEL=MODEL")
         if not Path(path).exists():
             raise RQError(f"model file not found: {path}")
         labelled[label] = path

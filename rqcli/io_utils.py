@@ -21,6 +21,7 @@ import math
 import os
 import shutil
 import socket
+import stat
 import tempfile
 import time
 import uuid
@@ -202,18 +203,35 @@ def read_lock_file(path: str | Path, wait_s: float = 1.0) -> dict[str, Any] | No
     deadline = time.monotonic() + wait_s
     while True:
         try:
-            text = Path(path).read_text(encoding="utf-8")
+            if not stat.S_ISREG(os.stat(path).st_mode):
+                return {}  # a FIFO or a device is no lock record: never opened (it could hang)
+            with open(path, "rb") as f:
+                text = f.read(65536).decode("utf-8", errors="replace")
         except FileNotFoundError:
             return None
+        except OSError:
+            return {}
         try:
             record = json.loads(text)
             if isinstance(record, dict):
-                return record
-        except json.JSONDecodeError:
+                return record if _lock_fields_ok(record) else {}
+        except (json.JSONDecodeError, RecursionError):
             pass
         if time.monotonic() > deadline:
             return {}
         time.sleep(0.05)
+
+
+def _lock_fields_ok(record: dict[str, Any]) -> bool:
+    """A lock record's fields are of the types rq writes (a hand-edited one is unreadable)."""
+    pid, started = record.get("pid"), record.get("started", 0.0)
+    return (
+        type(pid) is int
+        and 0 < pid < 2**31
+        and isinstance(record.get("host", ""), str)
+        and isinstance(started, int | float)
+        and not isinstance(started, bool)
+    )
 
 
 def remove_lock_file(path: str | Path, token: str | None = None) -> bool:

@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from rqcli.errors import RQError
+
 
 @dataclass(frozen=True)
 class ObsNormalizer:
@@ -25,6 +27,27 @@ class ObsNormalizer:
     clip_obs: float = 10.0
     epsilon: float = 1e-8
     source: str = ""
+
+    def __post_init__(self) -> None:
+        """Statistics that would give garbage observations are refused (RQError, one line):
+        non-numeric, non-finite, negative variances, mismatched shapes, a bad clip/epsilon."""
+        where = f"observation statistics{f' of {self.source}' if self.source else ''}"
+        mean, var = np.asarray(self.mean), np.asarray(self.var)
+        for name, arr in (("mean", mean), ("var", var)):
+            if arr.dtype.kind not in "biuf" or arr.ndim != 1 or arr.size == 0 or arr.size > 10**6:
+                raise RQError(
+                    f"{where}: '{name}' must be a vector of numbers, got {arr.dtype} {arr.shape}"
+                )
+            if not np.all(np.isfinite(arr)):
+                raise RQError(f"{where}: '{name}' holds NaN or infinite values")
+        if mean.shape != var.shape:
+            raise RQError(f"{where}: mean {mean.shape} and var {var.shape} differ in shape")
+        if np.any(var < 0):
+            raise RQError(f"{where}: 'var' holds negative variances")
+        for name, value in (("clip_obs", self.clip_obs), ("epsilon", self.epsilon)):
+            ok = isinstance(value, int | float | np.number) and not isinstance(value, bool)
+            if not (ok and np.isfinite(value) and value >= 0 and (name == "epsilon" or value > 0)):
+                raise RQError(f"{where}: '{name}' must be a finite number > 0, got {value!r}")
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Normalize a numpy batch (float32 out, as SB3 feeds its policies)."""
@@ -51,10 +74,22 @@ class ObsNormalizer:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "") -> ObsNormalizer:
+        """From :meth:`as_dict`'s form (read from a file: every field checked)."""
+        if not isinstance(d, dict) or "mean" not in d or "var" not in d:
+            raise RQError(
+                f"observation statistics of {source or 'a model'}: not a mapping of mean/var"
+            )
+        try:
+            mean = np.asarray(d["mean"], dtype=np.float64)
+            var = np.asarray(d["var"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise RQError(
+                f"observation statistics of {source or 'a model'}: mean/var are not numbers"
+            ) from None
         return cls(
-            mean=np.asarray(d["mean"], dtype=np.float64),
-            var=np.asarray(d["var"], dtype=np.float64),
-            clip_obs=float(d.get("clip_obs", 10.0)),
-            epsilon=float(d.get("epsilon", 1e-8)),
+            mean=mean,
+            var=var,
+            clip_obs=d.get("clip_obs", 10.0),
+            epsilon=d.get("epsilon", 1e-8),
             source=source,
         )

@@ -300,6 +300,8 @@ def _prior_gap(prior: PriorPolicy, batch: np.ndarray, rng: np.random.Generator) 
 
 # Weights and temperatures above this overflow float32 targets (log pi is ~1e1..1e2 nats).
 MAX_WEIGHT = 1e6
+# ... and below this they are no weight at all (1e-320 is a subnormal: 1 / w overflows)
+MIN_WEIGHT = 1e-8
 
 
 def parse_alpha_hat(value: Any, discrete: bool) -> float | str:
@@ -324,9 +326,9 @@ def parse_alpha_hat(value: Any, discrete: bool) -> float | str:
             "--alpha-hat must be a positive number, 'auto', 'auto_<number>' or 'omega', "
             f"got {value!r}"
         ) from None
-    if not math.isfinite(a) or not 0 < a <= MAX_WEIGHT:
+    if not math.isfinite(a) or not MIN_WEIGHT <= a <= MAX_WEIGHT:
         raise RQError(
-            f"--alpha-hat must be a number in (0, {MAX_WEIGHT:g}], 'auto', 'auto_<number>' or "
+            f"--alpha-hat must be a number in [{MIN_WEIGHT:g}, {MAX_WEIGHT:g}], 'auto', 'auto_<number>' or "
             f"'omega', got {value!r}"
         )
     return f"auto_{a:g}" if learned else a
@@ -342,9 +344,9 @@ def parse_omega_prime(value: Any) -> float | str:
         raise RQError(
             f"--omega-prime must be a positive number, 'auto' or 'prior', got {value!r}"
         ) from None
-    if not math.isfinite(w) or not 0 < w <= MAX_WEIGHT:
+    if not math.isfinite(w) or not MIN_WEIGHT <= w <= MAX_WEIGHT:
         raise RQError(
-            f"--omega-prime must be a number in (0, {MAX_WEIGHT:g}] (it weighs the prior's "
+            f"--omega-prime must be a number in [{MIN_WEIGHT:g}, {MAX_WEIGHT:g}] (it weighs the prior's "
             f"log pi), got {value!r}"
         )
     return w

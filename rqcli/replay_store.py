@@ -52,6 +52,8 @@ def load_replay_buffer(rb, path: str | Path) -> None:
     if meta is None or meta.shape != (4,):
         raise RQError(f"{path} is not an rq replay buffer (no position record)")
     pos, full, size, n_envs = (int(x) for x in meta)
+    if not 0 <= pos <= size or full not in (0, 1):
+        raise RQError(f"{path} records position {pos} (full={full}) in a buffer of {size}: damaged")
     if (size, n_envs) != (rb.buffer_size, rb.n_envs):
         raise RQError(
             f"{path} holds a buffer of {size} x {n_envs} envs; the run's model has "

@@ -48,7 +48,9 @@ __all__ = [
     "CHECKPOINTS",
     "LOCK_NAME",
     "RUN_RECORDS",
+    "check_new_output",
     "check_out_dir",
+    "mark_output",
     "claim_implicitly",
     "claim_run_dir",
     "command_text",
@@ -210,6 +212,10 @@ def _already_a_run(path: Path) -> RQError:
 def check_place(out: str | Path) -> Path:
     """``out`` may be created as a directory: not a file, not under a file, writable."""
     path = Path(out)
+    if path.is_symlink() and not path.exists():
+        raise RQError(
+            f"--out {out} is a symlink to nowhere (or a symlink loop); choose another path"
+        )
     if path.exists() and not path.is_dir():
         raise RQError(f"--out {out} is a file, not a directory; choose a directory path")
     ancestor = path if path.exists() else next(p for p in path.parents if p.exists())
@@ -218,6 +224,54 @@ def check_place(out: str | Path) -> Path:
     if not os.access(ancestor, os.W_OK | os.X_OK):
         raise RQError(f"--out {out}: {ancestor} is not writable; choose another path")
     return path
+
+
+OUTPUT_MARK = ".rq-output"  # names the command whose output directory this is
+
+
+def check_new_output(out: str | Path, what: str, kind: str | None = None) -> Path:
+    """``out`` as the directory a command is about to write, or RQError: a file, under a file,
+    unwritable, or a directory holding anything not written by this kind of command.
+
+    The one rule for every command that writes a directory (eval, plan, demos, compare,
+    sweep, demo): ``out`` is new or empty; only a command that continues its own earlier output
+    (``kind``: compare and sweep reuse finished units) may find its own mark there. Nothing
+    already in ``out`` is ever removed.
+    """
+    path = check_place(out)
+    if path.is_dir():
+        try:
+            entries = set(os.listdir(path))
+        except OSError as exc:
+            raise RQError(f"--out {out}: cannot list it ({exc.strerror or exc})") from None
+        if entries and not (kind and _output_kind(path) == kind):
+            shown = ", ".join(sorted(entries)[:3]) + (", ..." if len(entries) > 3 else "")
+            raise RQError(
+                f"--out {out} already holds files ({shown}) that this {what} did not write; "
+                "choose a new or empty directory (nothing was changed)"
+            )
+    return path
+
+
+def _output_kind(path: Path) -> str | None:
+    mark = path / OUTPUT_MARK
+    try:
+        if mark.is_file() and mark.stat().st_size < 256:
+            return mark.read_text(encoding="utf-8").strip() or None
+    except (OSError, UnicodeDecodeError):
+        return None
+    return None
+
+
+def mark_output(out: str | Path, kind: str) -> None:
+    """Create ``out`` (and its parents) and record that ``kind`` writes it."""
+    path = Path(out)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        if _output_kind(path) != kind:
+            (path / OUTPUT_MARK).write_text(kind + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise RQError(f"cannot create --out {out}: {exc.strerror or exc}") from None
 
 
 def check_out_dir(out: str | Path) -> Path:

@@ -43,6 +43,7 @@ from rqcli.run_dirs import (
     release_run_lock,
     run_lock,
 )
+from rqcli.safe_read import load_yaml_file, read_text
 
 PACKAGES = (
     "rqcli",
@@ -96,10 +97,7 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
     path = Path(run_dir) / "config.yaml"
     if not path.exists():
         raise RQError(f"{run_dir} is not a run directory (no config.yaml)")
-    try:
-        config = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise RQError(f"{path} is not readable YAML ({exc.__class__.__name__})") from None
+    config = load_yaml_file(path, "run config")
     if not isinstance(config, dict):
         raise RQError(f"{path} is not a run's config (not a YAML mapping)")
     return config
@@ -156,15 +154,24 @@ def write_curve(path: Path, curve: list[dict]) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
+def _curve_value(text: str | None, path: Path) -> int | float | None:
+    """A learning-curve cell as written: ``11`` stays an int, ``0.5`` a float, empty is None."""
+    if text in ("", "None", None):
+        return None
+    try:
+        return int(text) if text.lstrip("-").isdigit() else float(text)
+    except ValueError:
+        raise RQError(
+            f"{path}: {text[:40]!r} is not a number; the learning curve is damaged"
+        ) from None
+
+
 def read_curve(path: Path) -> list[dict]:
     if not Path(path).exists() or Path(path).stat().st_size == 0:
         return []
-    with open(path) as f:
-        rows = list(csv.DictReader(f))
-    out = []
-    for row in rows:
-        out.append({k: (float(v) if v not in ("", "None") else None) for k, v in row.items()})
-    return out
+    text = read_text(path, "learning curve", limit=512 * 1024 * 1024)
+    rows = list(csv.DictReader(io.StringIO(text)))
+    return [{k: _curve_value(v, path) for k, v in row.items() if k is not None} for row in rows]
 
 
 class RichProgress(BaseCallback):

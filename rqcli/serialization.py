@@ -106,10 +106,23 @@ def load_model(
         except Exception:  # noqa: BLE001
             raise RQError(f"cannot load {path} as {name}: {type(exc).__name__}: {exc}") from None
         model.rq_weights_only = f"{type(exc).__name__}: {exc}"
+    check_finite_weights(model, path)
     if isinstance(model, PriorCarrier):
         attach_embedded_prior(model, path)
     model.rq_loaded_algo = name
     return model
+
+
+def check_finite_weights(model, path) -> None:
+    """RQError if a network weight of ``model`` is NaN or infinite (a policy that would act on
+    garbage: an all-NaN DQN picks action 0 everywhere and evaluates to 0 % without a word)."""
+    import torch as th
+
+    for name, tensor in model.policy.state_dict().items():
+        if tensor.is_floating_point() and not bool(th.isfinite(tensor).all()):
+            raise RQError(
+                f"{path}: the weights {name} hold NaN or infinite values; not a usable model"
+            )
 
 
 def load_policy_weights(cls, path, task, custom: dict, device: str = "cpu"):
@@ -149,16 +162,24 @@ def attach_embedded_prior(model, path) -> None:
             f"{path}: the embedded prior's sha256 {digest[:12]}... does not match the recorded "
             f"{str(meta.get('sha256'))[:12]}...; the file was altered, refusing to use it"
         )
-    model.prior = prior_from_bytes(
-        blob,
-        meta["algo"],
-        temperature=meta.get("temperature"),
-        std=meta.get("std"),
-        obs_space=model.observation_space,
-        act_space=model.action_space,
-        device=str(model.device),
-        obs_norm=meta.get("obs_norm"),
-    )
+    try:
+        model.prior = prior_from_bytes(
+            blob,
+            meta["algo"],
+            temperature=meta.get("temperature"),
+            std=meta.get("std"),
+            obs_space=model.observation_space,
+            act_space=model.action_space,
+            device=str(model.device),
+            obs_norm=meta.get("obs_norm"),
+        )
+    except RQError as exc:
+        raise RQError(f"{path}: its embedded prior: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - a prior of another shape or family than the model
+        raise RQError(
+            f"{path}: its embedded prior ({meta['algo']}) does not fit the model "
+            f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+        ) from None
     model._prior_blob = blob
 
 
@@ -205,6 +226,19 @@ def load_prior(
         model.rq_loaded_algo,
         temperature=temperature,
         std=std,
-        obs_norm=read_vecnormalize(source.stats),
+        obs_norm=model_stats(source.stats, model),
         source=str(source.zip),
     )
+
+
+def model_stats(stats_path, model):
+    """The VecNormalize statistics at ``stats_path`` (None: none), checked against the shape
+    of ``model``'s observations."""
+    norm = read_vecnormalize(stats_path)
+    shape = getattr(getattr(model, "observation_space", None), "shape", None)
+    if norm is not None and shape is not None and tuple(norm.mean.shape) != tuple(shape):
+        raise RQError(
+            f"{stats_path} normalizes observations of shape {tuple(norm.mean.shape)}, but the "
+            f"model observes {tuple(shape)}; it belongs to another model"
+        )
+    return norm

@@ -33,6 +33,7 @@ from typing import Any
 import yaml
 
 from rqcli.errors import RQError
+from rqcli.safe_read import BoundedLoader, check_regular_file, load_json_file, load_yaml_file
 
 STATS = "vecnormalize.pkl"
 PICKS = ("auto", "best", "final")
@@ -82,7 +83,7 @@ def env_version_note(env_id: str) -> str | None:
     )
 
 
-class _ZooLoader(yaml.SafeLoader):
+class _ZooLoader(BoundedLoader):
     """yaml.SafeLoader plus rl_zoo3's ``!!python/object/apply:collections.OrderedDict``."""
 
 
@@ -90,7 +91,11 @@ def _ordered_dict(loader: yaml.SafeLoader, node: yaml.Node) -> dict:
     pairs = loader.construct_sequence(node, deep=True)
     if pairs and isinstance(pairs[0], list) and len(pairs) == 1 and isinstance(pairs[0][0], list):
         pairs = pairs[0]  # yaml.dump writes OrderedDict([...]) as a one-item argument list
-    return {k: v for k, v in pairs}
+    if not all(isinstance(p, list | tuple) and len(p) == 2 for p in pairs):
+        raise yaml.constructor.ConstructorError(
+            None, None, "an OrderedDict of pairs", node.start_mark
+        )
+    return {k: v for k, v in pairs if isinstance(k, str | int | float | bool)}
 
 
 _ZooLoader.add_constructor(
@@ -101,11 +106,12 @@ _ZooLoader.add_constructor(
 def read_zoo_yaml(path: Path) -> dict[str, Any]:
     """rl_zoo3's args.yml / config.yml (an OrderedDict or a plain mapping) -> dict."""
     try:
-        data = yaml.load(path.read_text(), Loader=_ZooLoader)  # noqa: S506 - a SafeLoader subclass
-    except (yaml.YAMLError, OSError, UnicodeDecodeError) as exc:
-        raise RQError(f"cannot read {path}: {exc}".splitlines()[0]) from None
+        data = load_yaml_file(path, "rl_zoo3 record", _ZooLoader)
+    except RQError as exc:
+        raise RQError(f"cannot read {path}: {exc}") from None
     if isinstance(data, list):  # config.yml: a list of [key, value] pairs
-        data = {k: v for k, v in data if isinstance(k, str)}
+        pairs = [p for p in data if isinstance(p, list | tuple) and len(p) == 2]
+        data = {k: v for k, v in pairs if isinstance(k, str)}
     return data if isinstance(data, dict) else {}
 
 
@@ -139,12 +145,9 @@ def _zoo_dir(run: Path) -> Path | None:
 
 def _rq_config(run: Path) -> dict[str, Any] | None:
     cfg = run / "config.yaml"
-    if not cfg.is_file():
+    if not cfg.exists():
         return None
-    try:
-        data = yaml.safe_load(cfg.read_text())
-    except (yaml.YAMLError, OSError, UnicodeDecodeError):
-        return None
+    data = load_yaml_file(cfg, "run config")
     return data if isinstance(data, dict) else None
 
 
@@ -191,19 +194,23 @@ def resolve_source(
         raise RQError(f"unknown model pick {pick!r}; choose {', '.join(PICKS)}")
     p = Path(path)
     if not p.exists():
-        raise RQError(f"model not found: {path}")
+        p = shipped_prior(path)
+    if not p.is_dir():
+        check_regular_file(p, "model")  # a FIFO or a device: refused, never opened
     run = p if p.is_dir() else p.parent
     rq_cfg = _rq_config(run)
     zoo = None if rq_cfg is not None else _zoo_dir(run)
     if p.is_file() and zoo is None and rq_cfg is None:
-        return ModelSource(zip=p, layout="zip", run_dir=None, stats=_beside(p))
+        return ModelSource(
+            zip=p, layout="zip", run_dir=None, stats=_beside(p), task=_card_task(p) or _zip_task(p)
+        )
     if p.is_dir() and rq_cfg is None and zoo is None:
         raise RQError(
             f"{path} is neither an rq nor an rl_zoo3 run directory; give the model's .zip"
         )
     if rq_cfg is not None:
         layout, env_id = "rq", rq_cfg.get("env_id")
-        hp = dict(rq_cfg.get("hyperparams") or {})
+        hp = rq_cfg.get("hyperparams") or {}
         final, best = run / "model.zip", run / "best_model.zip"
         task, algo = rq_cfg.get("task"), rq_cfg.get("algo")
     else:
@@ -212,6 +219,16 @@ def resolve_source(
         hp = meta["config"]
         final, best = run / f"{zoo.name}.zip", run / "best_model.zip"
         task, algo = None, meta["args"].get("algo")
+    for name, value in (("env id", env_id), ("task", task), ("algo", algo)):
+        if value is not None and not isinstance(value, str):
+            raise RQError(
+                f"{run}: the recorded {name} is {value!r}, not a name; its record is damaged"
+            )
+    if not isinstance(hp, dict):
+        raise RQError(
+            f"{run}: the recorded hyperparameters are not a mapping; its record is damaged"
+        )
+    hp = dict(hp)
     stats = None
     if checkpoint is not None:
         if p.is_file():
@@ -247,6 +264,52 @@ def resolve_source(
             f"({STATS}) are missing; put them beside the zip (or in {run}/<env_id>/)"
         )
     return source
+
+
+def shipped_prior(name: str | Path) -> Path:
+    """``cartpole/soft-dqn`` (or ``cartpole/soft-dqn.zip``) -> the shipped prior's zip, which
+    an installed rq carries too; RQError naming the shipped ones when there is none."""
+    from rqcli.tasks.base import PRIORS_DIR
+
+    stem = str(name)[:-4] if str(name).endswith(".zip") else str(name)
+    candidate = PRIORS_DIR / f"{stem}.zip"
+    if re.fullmatch(r"[a-z0-9_-]+/[a-z0-9_-]+", stem) and candidate.is_file():
+        return candidate
+    shipped = sorted(
+        str(z.relative_to(PRIORS_DIR).with_suffix("")) for z in PRIORS_DIR.glob("*/*.zip")
+    )
+    raise RQError(
+        f"model not found: {name} (shipped priors, by name: {', '.join(shipped) or 'none'})"
+    )
+
+
+def _card_task(zip_path: Path) -> str | None:
+    """The task named by the card beside a shipped prior (``soft-dqn.json`` for ``soft-dqn.zip``)."""
+    card = zip_path.with_suffix(".json")
+    if not card.is_file():
+        return None
+    try:
+        data = load_json_file(card, "prior card")
+    except RQError:
+        return None  # a card is a convenience: an unreadable one is ignored, not trusted
+    task = data.get("task") if isinstance(data, dict) else None
+    return task if isinstance(task, str) else None
+
+
+def _zip_task(zip_path: Path) -> str | None:
+    """The task an rq-made zip records in its JSON (``rq_task``), or None."""
+    import json
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(zip_path) as zf:
+            info = zf.getinfo("data")
+            if info.file_size > 64 * 1024 * 1024:
+                return None
+            task = json.loads(zf.read(info)).get("rq_task")
+    except (zipfile.BadZipFile, KeyError, OSError, ValueError, RecursionError, AttributeError):
+        return None  # not a readable zip: the loader says so in its own words
+    return task if isinstance(task, str) else None
 
 
 def _beside(zip_path: Path) -> Path | None:

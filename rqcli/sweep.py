@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from rqcli.backends import GridStatus, Job, get_backend
+from rqcli.checks import check_unique, split_list
 from rqcli.comparison.execute import UnitSpec, prime, run_unit
 from rqcli.comparison.inputs import load_inputs, out_dir
 from rqcli.comparison.progress import Reporter
@@ -42,11 +43,11 @@ DEFAULT_GRID = ("0.1x", "0.3x", "1x", "3x", "10x")
 
 def parse_grid(values: Iterable[str | float]) -> list[str | float]:
     """``"0.1x,1x,0.05,prior"`` (or a list) -> entries; each a number, ``Nx`` or ``prior``."""
-    items = [v.strip() for v in values.split(",")] if isinstance(values, str) else list(values)
+    items = split_list(values, "--omega-prime") if isinstance(values, str) else list(values)
     out: list[str | float] = []
     for item in items:
         if item in ("", None):
-            continue
+            raise RQError("--omega-prime has an empty item; separate values by single commas")
         if isinstance(item, int | float) and not isinstance(item, bool):
             out.append(float(item))
         elif item == "prior" or re.fullmatch(r"[0-9.eE+-]+x", str(item)):
@@ -60,6 +61,7 @@ def parse_grid(values: Iterable[str | float]) -> list[str | float]:
                 ) from None
     if not out:
         raise RQError("--omega-prime needs at least one value (e.g. 0.1x,1x,10x)")
+    check_unique(out, "--omega-prime")
     return out
 
 
@@ -127,7 +129,7 @@ def sweep(
     )
     points, auto = resolve_grid(parse_grid(omega_primes), inp.prior, inp.task, inp.addon, a)
     runner = get_backend(backend, workers, address)
-    out = out_dir(out)
+    out = out_dir(out, "sweep")
     jobs, done, units = _plan(
         inp, points, seeds, timesteps, episodes, hp, prior_temperature, full, out
     )

@@ -33,7 +33,7 @@ def check_task_kept(
     from rqcli.evaluation import evaluate
 
     out: dict[str, Any] = {"episodes": episodes, "warnings": []}
-    parts = []
+    parts, lost = [], {}
     for mode, deterministic in (("deterministic", True), ("stochastic", False)):
         rows = {}
         for who, model in (("prior", prior), ("customized", model_path)):
@@ -47,6 +47,7 @@ def check_task_kept(
             rows[who] = {
                 "success": summary.get("success_rate"),
                 "basic_return": summary["basic_return"]["mean"],
+                "addon_return": summary.get("addon_return", {}).get("mean"),
             }
         out[mode] = rows
         p, c = rows["prior"], rows["customized"]
@@ -57,15 +58,41 @@ def check_task_kept(
                 f"basic {c['basic_return']:.4g} vs {p['basic_return']:.4g}"
             )
             if c["success"] < p["success"] - SUCCESS_DROP:
+                lost[mode] = "success"
                 out["warnings"].append(
                     f"the customized policy lost the task ({mode}): success "
                     f"{100 * c['success']:.4g}% vs the prior's {100 * p['success']:.4g}%"
                 )
         if c["basic_return"] < p["basic_return"] - BASIC_DROP * abs(p["basic_return"]):
+            lost.setdefault(mode, "basic return")
             out["warnings"].append(
                 f"the customized policy lost basic return ({mode}): {c['basic_return']:.4g} vs "
                 f"the prior's {p['basic_return']:.4g}"
             )
-        parts.append(text)
+        # both count: a success rate kept next to a collapsed basic return is a lost task
+        verdict = f"LOST ({lost[mode]})" if mode in lost else "kept"
+        parts.append(f"{text}: {verdict}")
+    out["kept"] = not lost
     out["line"] = f"kept the task? {episodes} episodes; " + "; ".join(parts)
+    hint = knob_hint(out["deterministic"], lost)
+    if hint:
+        out["hint"] = hint
+        out["line"] += f". {hint}"
     return out
+
+
+def knob_hint(rows: dict, lost: dict) -> str | None:
+    """Which way to turn omega' (the weight of the prior's log pi): up when the task was lost,
+    down when the task was kept and the add-on barely moved (< 5 % of the prior's add-on)."""
+    if lost:
+        return "to keep more of the task, raise --omega-prime (it weighs the prior)"
+    p, c = rows["prior"].get("addon_return"), rows["customized"].get("addon_return")
+    if p is None or c is None:
+        return None
+    moved = (c - p) / max(abs(p), 1e-9)
+    if moved < 0.05:
+        return (
+            f"the add-on moved {100 * moved:+.1f} % of the prior's: to move it more, lower "
+            "--omega-prime (e.g. half; rq sweep maps the trade-off)"
+        )
+    return None

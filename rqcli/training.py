@@ -24,9 +24,10 @@ from rqcli.checkpoints import (
     diverged,
     interrupted,
     read_checkpoint,
+    restore_in_flight,
     verify_checkpoint,
 )
-from rqcli.checks import check_count, check_seed
+from rqcli.checks import check_count, check_run_record, check_seed
 from rqcli.config import algo_kwargs, resolve_hyperparams, schedule_specs, yaml_safe
 from rqcli.errors import RQError
 from rqcli.periodic_eval import PeriodicEval
@@ -203,7 +204,8 @@ def train_prior(
         model.rq_hyperparams = {
             k: hp_resolved[k] for k in ("eval_freq", "eval_episodes") if k in hp_resolved
         }
-        model.rq_schedules = schedule_specs(hp_resolved)
+        # schedules rebuilt from text on load; the zip names its task (rq eval needs no --task)
+        model.rq_schedules, model.rq_task = schedule_specs(hp_resolved), task.name
         set_actor_schedule(model, hp_resolved, "SAC runs started with --init-from")
         if init_from is not None:
             config["init_from"] = copy_weights(model, init_from, task, algo)
@@ -339,9 +341,7 @@ def resume(
     than the run's (by sha256 / definition); a recorded add-on file that changed since."""
     run_dir = Path(run_dir)
     config = read_config(run_dir)
-    missing = [k for k in ("task", "algo", "seed", "timesteps") if k not in config]
-    if missing:
-        raise RQError(f"{run_dir}/config.yaml lacks {', '.join(missing)}: not a resumable run")
+    check_run_record(config, f"{run_dir}/config.yaml")  # the fields below, of the right types
     if extra_timesteps is not None and int(extra_timesteps) < 0:
         raise RQError(f"extra timesteps must be >= 0, got {extra_timesteps}")
     with run_lock(run_dir, command):
@@ -351,7 +351,7 @@ def resume(
             raise RQError(
                 f"{run_dir} has no checkpoint to resume from (train with --checkpoint-every N)"
             )
-        task = get_task(config["task"])
+        task = get_task(config.get("task"), recorded_in=f"{run_dir / 'config.yaml'}")
         addon_obj = _resume_inputs(run_dir, config, task, prior, addon)
         if (run_dir / "model.zip").exists():
             from rqcli.zipdata import read_zip_data
@@ -392,6 +392,7 @@ def resume(
                 )
             load_replay_buffer(model.replay_buffer, ckpt / BUFFER_FILE)
         verify_checkpoint(model, state, ckpt)
+        restore_in_flight(model, ckpt)
         if config.get("init_from"):
             model = rewarm(model)
         result = _learn(
@@ -420,7 +421,7 @@ def resume(
 def _resume_inputs(run_dir: Path, config: dict, task: Task, prior, addon):
     """The run's add-on (loaded), after checking ``prior``/``addon`` (when given) and the
     recorded add-on file against what the run was trained with."""
-    from rqcli.addons import load_addon
+    from rqcli.addons import load_recorded_addon
     from rqcli.serialization import file_hash
 
     new_run = "resume with the run's own, or start a new run with another --out"
@@ -435,7 +436,7 @@ def _resume_inputs(run_dir: Path, config: dict, task: Task, prior, addon):
         if addon is not None:
             raise RQError(f"{run_dir} was trained without an add-on; resume it without one")
         return None
-    addon_obj = load_addon(addon if addon is not None else config["addon"], task)
+    addon_obj = load_recorded_addon(config["addon"], task, str(run_dir / "config.yaml"), addon)
     sha, definition = config.get("addon_sha256"), config.get("addon_definition")
     if (sha and file_hash(addon_obj.path) != sha) or (
         definition and addon_obj.describe() != definition

@@ -20,6 +20,9 @@ import numpy as np
 
 from rqcli.errors import RQError
 from rqcli.normalization import ObsNormalizer
+from rqcli.safe_read import read_bytes
+
+MAX_STATS_BYTES = 64 * 1024 * 1024  # a VecNormalize pickle of Humanoid is ~20 kB
 
 STATS_FILE = "vecnormalize.pkl"
 
@@ -109,20 +112,27 @@ def read_vecnormalize(path: str | Path | None) -> ObsNormalizer | None:
     if path is None:
         return None
     path = Path(path)
+    raw = read_bytes(path, "VecNormalize statistics", limit=MAX_STATS_BYTES)
     try:
-        obj = _StatsUnpickler(io.BytesIO(path.read_bytes())).load()
+        obj = _StatsUnpickler(io.BytesIO(raw)).load()
     except (pickle.UnpicklingError, EOFError, AttributeError, TypeError, ValueError) as exc:
         raise RQError(f"cannot read {path} as VecNormalize statistics: {exc}") from None
+    except (MemoryError, OverflowError, RecursionError, IndexError, KeyError) as exc:
+        raise RQError(
+            f"cannot read {path} as VecNormalize statistics ({type(exc).__name__})"
+        ) from None
     if not getattr(obj, "norm_obs", True):
         return None
     rms = getattr(obj, "obs_rms", None)
     mean, var = getattr(rms, "mean", None), getattr(rms, "var", None)
     if not isinstance(mean, np.ndarray) or not isinstance(var, np.ndarray):
         raise RQError(f"{path} holds no observation statistics (obs_rms.mean / obs_rms.var)")
-    return ObsNormalizer(
+    if mean.dtype.kind not in "biuf" or var.dtype.kind not in "biuf":
+        raise RQError(f"{path}: obs_rms.mean / var hold {mean.dtype} / {var.dtype}, not numbers")
+    return ObsNormalizer(  # every field is checked there (finite, var >= 0, shapes, clip_obs)
         mean=mean.astype(np.float64),
         var=var.astype(np.float64),
-        clip_obs=float(getattr(obj, "clip_obs", 10.0)),
-        epsilon=float(getattr(obj, "epsilon", 1e-8)),
+        clip_obs=getattr(obj, "clip_obs", 10.0),
+        epsilon=getattr(obj, "epsilon", 1e-8),
         source=str(path),
     )

@@ -45,7 +45,10 @@ def read_zip_data(path: str | Path | bytes) -> dict[str, Any]:
         source, name = p, str(path)
     try:
         with zipfile.ZipFile(source) as zf:
+            check_member_sizes(zf, name)
             data = json.loads(zf.read("data"))
+    except RecursionError:
+        raise RQError(f"{name}: its data entry is nested too deeply to be an SB3 zip") from None
     except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError, OSError) as exc:
         raise RQError(
             f"{name} is not a readable stable-baselines3 zip ({type(exc).__name__}: {exc})"
@@ -53,6 +56,24 @@ def read_zip_data(path: str | Path | bytes) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise RQError(f"{name} is not a stable-baselines3 zip (its data entry is not an object)")
     return data
+
+
+# an SB3 zip holds JSON and torch state dicts: a Humanoid SAC zip is ~10 MB. A member that
+# decompresses past this is a zip bomb or not a model; refused before anything reads it.
+MAX_MEMBER_BYTES = 512 * 1024 * 1024
+MAX_ZIP_BYTES = 1024 * 1024 * 1024
+
+
+def check_member_sizes(zf: zipfile.ZipFile, name: str) -> None:
+    """RQError if a member (or all together) would decompress past the bounds above."""
+    total = 0
+    for info in zf.infolist():
+        total += info.file_size
+        if info.file_size > MAX_MEMBER_BYTES or total > MAX_ZIP_BYTES:
+            raise RQError(
+                f"{name}: member {info.filename!r} would decompress to {info.file_size / 2**20:.0f} "
+                f"MiB (rq reads at most {MAX_MEMBER_BYTES // 2**20} MiB a member); not a model zip"
+            )
 
 
 def _class_name(entry: Any) -> tuple[str, str] | None:
@@ -253,7 +274,10 @@ def _train_freq(data: dict[str, Any]):
         units = [v for v in literals if v in ("step", "episode")]
         ok = "TrainFreq" in literals and len(ints) == 1 and len(units) == 1
         freq = [ints[0], units[0]] if ok else [1, "step"]
-    return TrainFreq(int(freq[0]), TrainFrequencyUnit(str(freq[1])))
+    n, unit = (list(freq) + [None, None])[:2] if isinstance(freq, list | tuple) else (None, None)
+    if not (type(n) is int and n >= 1 and unit in ("step", "episode")):
+        raise RQError(f"the zip's rq_train_freq is {freq!r}, not [n >= 1, 'step'|'episode']")
+    return TrainFreq(n, TrainFrequencyUnit(unit))
 
 
 def _numpy_scalar(entry: Any) -> float | None:
@@ -299,7 +323,10 @@ def _class_from_repr(text: str, allowed: dict[tuple[str, str], Any]) -> Any:
     if m and (m.group(1), m.group(2)) in allowed:
         return allowed[(m.group(1), m.group(2))]
     by_name = {name: cls for (_, name), cls in allowed.items()}
-    if m and m.group(2) in by_name:  # an older module path of the same class (torch, SB3 1.x)
+    # an older module path of the same class (torch's, SB3 1.x's): only within those packages,
+    # never a same-named class of another module (``evil.module.ReLU``)
+    trusted = ("torch.", "stable_baselines3.", "sb3_contrib.")
+    if m and m.group(2) in by_name and m.group(1).startswith(trusted):
         return by_name[m.group(2)]
     return None
 
@@ -315,7 +342,7 @@ def _policy_kwargs(entry: dict[str, Any], path) -> dict[str, Any]:
             if cls is None:
                 raise RQError(
                     f"{path}: policy_kwargs.{key} is {value}, which rq does not load without "
-                    "running the zip's pickle; if you trust the file, pass --trust-zip"
+                    "running the zip's pickle; if you trust the file, load it in Python with rqcli.load_model(path, trust=True)"
                 )
             out[key] = cls
         elif isinstance(value, str) and key in ("net_arch",):
@@ -342,7 +369,7 @@ def policy_class(algo_cls: type, entry: Any, path) -> type:
     raise RQError(
         f"{path}: policy class {'.'.join(filter(None, name or ('?',)))} is not one rq loads "
         f"({', '.join(sorted({c.__name__ for c in allowed.values()}))}); if you trust the file, "
-        "pass --trust-zip"
+        "load it in Python with rqcli.load_model(path, trust=True)"
     )
 
 

@@ -121,3 +121,79 @@ def squashed_gaussian_log_prob(a: th.Tensor, mean: th.Tensor, log_std: th.Tensor
     """log-density of a = tanh(u), u ~ N(mean, exp(log_std)^2), with SB3's 1e-6 in the Jacobian."""
     u = th.atanh(a)
     return gaussian_log_prob(u, mean, log_std.exp()) - th.log(1 - a**2 + 1e-6).sum(dim=1)
+
+
+def snapshot(root: Path) -> dict[str, str]:
+    """Every entry under ``root``: a regular file by its sha256, a directory, a link by its
+    target, anything else (a FIFO) as "special" without opening it (it would block)."""
+    import hashlib
+    import os
+    import stat
+
+    out = {}
+    for p in sorted(root.rglob("*")):
+        if "__pycache__" in p.parts:
+            continue
+        rel = str(p.relative_to(root))
+        try:
+            mode = os.lstat(p).st_mode
+        except OSError:
+            continue
+        if stat.S_ISLNK(mode):
+            out[rel] = "link:" + os.readlink(p)
+        elif stat.S_ISDIR(mode):
+            out[rel] = "dir"
+        elif stat.S_ISREG(mode):
+            out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
+        else:
+            out[rel] = "special"
+    return out
+
+
+def assert_refused(argv: list[str], workspace: Path, monkeypatch, capsys) -> str:
+    """Run ``rq ARGV`` in-process in ``workspace``: it must exit 2 within 60 s with one
+    ``error: ...`` line on stderr, nothing on stdout, no traceback, the workspace unchanged.
+    Returns the error line."""
+    import importlib
+    import signal
+    import sys
+
+    import pytest
+
+    main = importlib.import_module("rqcli.cli.app").main
+    monkeypatch.chdir(workspace)
+    monkeypatch.setenv("COLUMNS", "200")
+    before = snapshot(workspace)
+    monkeypatch.setattr(sys, "argv", ["rq", *argv])
+
+    def too_slow(*_):  # a refusal takes seconds; this one started working on the input
+        raise TimeoutError("not refused within 60 s")
+
+    previous = signal.signal(signal.SIGALRM, too_slow)
+    signal.alarm(60)
+    try:
+        with pytest.raises(SystemExit) as stop:
+            main()
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+    out, err = capsys.readouterr()
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert stop.value.code == 2, (stop.value.code, err[-2000:])
+    assert "Traceback" not in err and out == "", (out[-500:], err[-2000:])
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert snapshot(workspace) == before, "the workspace changed"
+    return lines[0]
+
+
+def corpus_workspace(root: Path) -> Path:
+    """A workspace of real inputs to misuse: ``prior.zip`` (soft-DQN CartPole), ``sac.zip``
+    (Mountain Car) and ``run/`` (a finished 64-step rq training run)."""
+    from rqcli.training import train_prior
+
+    save(soft_dqn_model(), root / "prior.zip")
+    save(sac_model(), root / "sac.zip")
+    hp = ["learning_starts=32", "policy_kwargs=dict(net_arch=[8])", "buffer_size=200"]
+    train_prior("cartpole", "soft-dqn", timesteps=64, out=root / "run", eval_episodes=1,
+                progress=False, hp=hp)  # fmt: skip
+    return root

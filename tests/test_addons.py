@@ -378,6 +378,7 @@ def test_wheel_ships_the_addons_and_every_subpackage(tmp_path):
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
     shutil.copytree(repo / "rqcli", src / "rqcli", ignore=ignore)
     shutil.copytree(repo / "rewards", src / "rewards", ignore=ignore)
+    shutil.copytree(repo / "priors", src / "priors", ignore=ignore)
     proc = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q"]
         + [str(src), "-w", str(tmp_path / "whl")],
@@ -392,6 +393,8 @@ def test_wheel_ships_the_addons_and_every_subpackage(tmp_path):
     for f in (repo / "rewards").iterdir():
         if f.suffix in (".yaml", ".py"):
             assert f"rqcli/rewards/{f.name}" in names
+    for f in (repo / "priors").glob("*/*"):
+        assert f"rqcli/shipped_priors/{f.relative_to(repo / 'priors').as_posix()}" in names
     for f in (repo / "rqcli").rglob("*"):
         rel = f.relative_to(repo).as_posix()
         if f.suffix in (".py", ".yml") and "__pycache__" not in rel:
@@ -400,7 +403,9 @@ def test_wheel_ships_the_addons_and_every_subpackage(tmp_path):
     zipfile.ZipFile(wheel).extractall(site)
     code = (
         "from rqcli.addons import load_addon; from rqcli.tasks import get_task; "
-        "print(load_addon('cartpole_center').path); print(get_task('cartpole').default_addon_path)"
+        "print(load_addon('cartpole_center').path); print(get_task('cartpole').default_addon_path); "
+        "from rqcli.sources import resolve_source; s = resolve_source('cartpole/soft-dqn'); "
+        "print(s.zip); print(s.task)"
     )
     env = {**os.environ, "PYTHONPATH": str(site)}
     out = subprocess.run(
@@ -415,3 +420,6 @@ def test_wheel_ships_the_addons_and_every_subpackage(tmp_path):
     lines = out.stdout.split()
     assert lines[0] == str(site / "rqcli" / "rewards" / "cartpole_center.yaml")
     assert Path(lines[1]).parent == site / "rqcli" / "rewards" and Path(lines[1]).is_file()
+    # a shipped prior by name, from an installed rq, with its task read from its card
+    assert lines[2] == str(site / "rqcli" / "shipped_priors" / "cartpole" / "soft-dqn.zip")
+    assert lines[3] == "cartpole"

@@ -9,35 +9,20 @@ files, a config file, a plain file to aim ``--out`` at.
 
 from __future__ import annotations
 
-import hashlib
 import os
-import signal
 import sys
 from pathlib import Path
 
 import pytest
-from fixtures import sac_model, save, soft_dqn_model, td3_model
+from fixtures import assert_refused, corpus_workspace, save, td3_model
 
 HUGE = "99999999999999999999"
 
 
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory):
-    from rqcli.training import train_prior
-
-    ws = tmp_path_factory.mktemp("corpus")
-    save(soft_dqn_model(), ws / "prior.zip")
-    save(sac_model(), ws / "sac.zip")
+    ws = corpus_workspace(tmp_path_factory.mktemp("corpus"))
     save(td3_model(), ws / "td3.zip")
-    train_prior(
-        "cartpole",
-        "soft-dqn",
-        timesteps=64,
-        out=ws / "run",
-        eval_episodes=1,
-        progress=False,
-        hp=["learning_starts=32", "policy_kwargs=dict(net_arch=[8])", "buffer_size=200"],
-    )
     files = {
         "empty.zip": b"",
         "text.zip": b"not a zip at all\n",
@@ -59,16 +44,6 @@ def workspace(tmp_path_factory):
         (ws / name).write_bytes(data)
     (ws / "dir.zip").mkdir()
     return ws
-
-
-def _snapshot(root: Path) -> dict[str, str]:
-    out = {}
-    for p in sorted(root.rglob("*")):
-        if "__pycache__" in p.parts:
-            continue
-        rel = str(p.relative_to(root))
-        out[rel] = "dir" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest()
-    return out
 
 
 A = "--addon"
@@ -283,31 +258,7 @@ def test_corpus_is_large_and_covers_every_command():
 
 @pytest.mark.parametrize("argv", [argv for _, argv in CASES], ids=[name for name, _ in CASES])
 def test_bad_input_is_one_line_and_exit_2(argv, workspace, monkeypatch, capsys):
-    import importlib
-
-    main = importlib.import_module("rqcli.cli.app").main
-    monkeypatch.chdir(workspace)
-    monkeypatch.setenv("COLUMNS", "200")
-    before = _snapshot(workspace)
-    monkeypatch.setattr(sys, "argv", ["rq", *_repo_files(argv)])
-
-    def too_slow(*_):  # a refusal takes seconds; this one started working on the input
-        raise TimeoutError("not refused within 60 s")
-
-    previous = signal.signal(signal.SIGALRM, too_slow)
-    signal.alarm(60)
-    try:
-        with pytest.raises(SystemExit) as stop:
-            main()
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, previous)
-    out, err = capsys.readouterr()
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert stop.value.code == 2, (stop.value.code, err[-2000:])
-    assert "Traceback" not in err and out == "", (out[-500:], err[-2000:])
-    assert len(lines) == 1 and lines[0].startswith("error: "), err
-    assert _snapshot(workspace) == before, "the workspace changed"
+    assert_refused(_repo_files(argv), workspace, monkeypatch, capsys)
 
 
 def test_envs_fits_80_columns():

@@ -130,7 +130,7 @@ def test_plan_render_trajectories(demo_dir, tmp_path):
         ),
         (
             ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--omega-prime", "0"],
-            "--omega-prime must be a number in (0, 1e+06]",
+            "--omega-prime must be a number in [1e-08, 1e+06]",
         ),
         (
             [
@@ -141,11 +141,11 @@ def test_plan_render_trajectories(demo_dir, tmp_path):
                 "--omega-prime",
                 "nan",
             ],
-            "--omega-prime must be a number in (0, 1e+06]",
+            "--omega-prime must be a number in [1e-08, 1e+06]",
         ),
         (
             ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--alpha-hat", "inf"],
-            "--alpha-hat must be a number in (0, 1e+06]",
+            "--alpha-hat must be a number in [1e-08, 1e+06]",
         ),
         (
             ["customize", "PRIOR", "--addon", "rewards/cartpole_center.yaml", "--omega-prime", "x"],
@@ -174,13 +174,17 @@ def test_customize_warns_when_the_addon_outweighs_the_prior(demo_dir, tmp_path):
     args += ["--timesteps", 64, "--eval-episodes", 0, "--out"]
     weak = _rq(*args, tmp_path / "weak", "--omega-prime", "0.0001")
     assert weak.returncode == 0, weak.stderr
-    warning = [line for line in weak.stderr.splitlines() if line.startswith("warning:")]
+    lines = weak.stderr.splitlines()
+    warning = [s for s in lines if s.startswith("warning:") and "--eval-episodes 0" not in s]
     assert len(warning) == 1, weak.stderr
     assert "x the prior term: the policy may give up the task" in warning[0]
     assert "try --omega-prime auto (or larger)" in warning[0]
     fine = _rq(*args, tmp_path / "fine", "--omega-prime", "auto")
     assert fine.returncode == 0, fine.stderr
-    assert "warning" not in fine.stderr
+    assert [s for s in fine.stderr.splitlines() if "warning" in s] == [
+        "warning: --eval-episodes 0: no final evaluation, so metrics.json has no returns and "
+        "whether the task was kept is not checked"
+    ]
 
 
 def test_help_lists_every_command():

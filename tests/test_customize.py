@@ -394,13 +394,13 @@ def test_omega_prime_prior_is_the_priors_own_temperature(tmp_path):
 @pytest.mark.parametrize(
     "kwargs,message",
     [
-        (dict(omega_prime=0.0), "omega-prime must be a number in \\(0, 1e\\+06\\]"),
-        (dict(omega_prime=-1.0), "omega-prime must be a number in \\(0, 1e\\+06\\]"),
-        (dict(omega_prime=float("nan")), "omega-prime must be a number in \\(0, 1e\\+06\\]"),
-        (dict(omega_prime=float("inf")), "omega-prime must be a number in \\(0, 1e\\+06\\]"),
+        (dict(omega_prime=0.0), "omega-prime must be a number in \\[1e-08, 1e\\+06\\]"),
+        (dict(omega_prime=-1.0), "omega-prime must be a number in \\[1e-08, 1e\\+06\\]"),
+        (dict(omega_prime=float("nan")), "omega-prime must be a number in \\[1e-08, 1e\\+06\\]"),
+        (dict(omega_prime=float("inf")), "omega-prime must be a number in \\[1e-08, 1e\\+06\\]"),
         (dict(omega_prime="abc"), "omega-prime must be a positive number, 'auto' or 'prior'"),
-        (dict(alpha_hat=0.0), "alpha-hat must be a number in \\(0, 1e\\+06\\]"),
-        (dict(alpha_hat=float("nan")), "alpha-hat must be a number in \\(0, 1e\\+06\\]"),
+        (dict(alpha_hat=0.0), "alpha-hat must be a number in \\[1e-08, 1e\\+06\\]"),
+        (dict(alpha_hat=float("nan")), "alpha-hat must be a number in \\[1e-08, 1e\\+06\\]"),
         (dict(no_such_setting=1), "unknown customize setting"),
         (dict(alpha_hat="auto"), "only available for continuous actions"),
         (dict(timesteps=0), "positive number"),
@@ -545,8 +545,15 @@ def test_check_task_kept_compares_prior_and_customized_on_the_same_episodes(monk
     prior = load_prior(priors["soft"], CARTPOLE)
     kept = check_task_kept(prior, "custom.zip", CARTPOLE, None, 7)
     assert [c[1:3] for c in calls] == [(7, True), (7, True), (7, False), (7, False)]
-    assert kept["deterministic"]["customized"] == {"success": 0.5, "basic_return": 200.0}
-    assert kept["stochastic"]["customized"] == {"success": 1.0, "basic_return": 400.0}
+    no_addon = {"addon_return": None}
+    assert kept["deterministic"]["customized"] == {
+        "success": 0.5,
+        "basic_return": 200.0,
+        **no_addon,
+    }
+    assert kept["stochastic"]["customized"] == {"success": 1.0, "basic_return": 400.0, **no_addon}
+    assert kept["kept"] is False and "deterministic: success 50%" in kept["line"]
+    assert "LOST (success)" in kept["line"] and "raise --omega-prime" in kept["hint"]
     assert len(kept["warnings"]) == 2  # success and basic return, deterministic only
     assert "lost the task (deterministic): success 50% vs the prior's 100%" in kept["warnings"][0]
     assert kept["line"].startswith("kept the task? 7 episodes; deterministic: success 50%")

@@ -58,8 +58,10 @@ def test_grid_parsing():
     assert parse_grid("0.1x, 1x,0.05,prior") == ["0.1x", "1x", 0.05, "prior"]
     with pytest.raises(RQError, match="multiples of auto"):
         parse_grid("fast")
-    with pytest.raises(RQError, match="at least one value"):
+    with pytest.raises(RQError, match="empty item"):
         parse_grid(",")
+    with pytest.raises(RQError, match="'1x' twice"):
+        parse_grid("1x,1x")
 
 
 def test_a_tiny_sweep_writes_the_front_and_reuses_finished_units(prior_run, tmp_path):

@@ -13,6 +13,7 @@ import base64
 import hashlib
 import io
 import json
+import math
 import zipfile
 from pathlib import Path
 
@@ -148,5 +149,28 @@ def read_embedded_prior(path) -> tuple[bytes, dict] | None:
         names = zf.namelist()
         if EMBEDDED_PRIOR not in names:
             return None
-        meta = json.loads(zf.read(EMBEDDED_PRIOR_META)) if EMBEDDED_PRIOR_META in names else {}
+        raw = zf.read(EMBEDDED_PRIOR_META) if EMBEDDED_PRIOR_META in names else b"{}"
+        meta = _check_meta(raw)
         return zf.read(EMBEDDED_PRIOR), meta
+
+
+def _check_meta(raw: bytes) -> dict:
+    """``rq_prior.json`` as data, every field of the type :meth:`PriorCarrier.save` writes."""
+    try:
+        meta = json.loads(raw)
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
+        raise RQError(f"the zip's {EMBEDDED_PRIOR_META} is not valid JSON") from None
+    if not isinstance(meta, dict):
+        raise RQError(f"the zip's {EMBEDDED_PRIOR_META} is not a JSON object")
+    if not isinstance(meta.get("algo"), str):
+        raise RQError(f"the zip's {EMBEDDED_PRIOR_META} names no prior algorithm ('algo')")
+    for key in ("temperature", "std"):
+        value = meta.get(key)
+        number = isinstance(value, int | float) and not isinstance(value, bool)
+        if value is not None and not (number and math.isfinite(value) and value > 0):
+            raise RQError(
+                f"the zip's {EMBEDDED_PRIOR_META}: '{key}' must be a number > 0, got {value!r}"
+            )
+    if meta.get("obs_norm") is not None and not isinstance(meta["obs_norm"], dict):
+        raise RQError(f"the zip's {EMBEDDED_PRIOR_META}: 'obs_norm' must be an object")
+    return meta

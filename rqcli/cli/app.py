@@ -3,6 +3,7 @@ and ``main`` (warnings to stderr, exit codes: 2 with one line for bad input, 130
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import sys
@@ -23,8 +24,11 @@ app = typer.Typer(
 )
 addon_app = typer.Typer(no_args_is_help=True, help="Inspect add-on reward files.")
 app.add_typer(addon_app, name="addon")
-console = Console()
-err_console = Console(stderr=True)
+# In a terminal rich fits its width; into a file or a pipe (and no COLUMNS set) tables are not
+# folded at rich's default 80 columns.
+_WIDE = None if sys.stdout.isatty() or "COLUMNS" in os.environ else 200
+console = Console(width=_WIDE)
+err_console = Console(stderr=True, width=_WIDE)
 
 # Options shared by the training commands (train-prior, customize, compare).
 HpOption = Annotated[
@@ -39,7 +43,10 @@ CheckpointOption = Annotated[
     int | None, typer.Option(help="Save model + replay buffer every N steps.")
 ]
 EvalEpisodesOption = Annotated[
-    int, typer.Option(help="Episodes of the final evaluation in metrics.json.")
+    int,
+    typer.Option(
+        min=0, help="Episodes of the final evaluation in metrics.json (0: none, with a warning)."
+    ),
 ]
 DeviceOption = Annotated[
     str, typer.Option(help="Torch device of the networks: cpu, cuda, cuda:N, mps or auto.")
@@ -159,6 +166,9 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     )
 
 
+_WRITE_ERRNOS = {errno.ENOSPC, errno.EFBIG, errno.EDQUOT, errno.EROFS, errno.EPERM, errno.EACCES}
+
+
 def main() -> None:
     import warnings
 
@@ -200,6 +210,15 @@ def main() -> None:
     except Exception as exc:  # a bug, not bad input: one line, the traceback behind --debug
         if debug:
             raise
+        if isinstance(exc, OSError) and exc.errno in _WRITE_ERRNOS:  # the disk, not rq
+            where = f" {exc.filename}" if exc.filename else ""
+            err_console.print(
+                f"[red]error:[/] cannot write{escape(where)}: {escape(exc.strerror or str(exc))}; "
+                "free some space or choose another --out",
+                highlight=False,
+                soft_wrap=True,
+            )
+            sys.exit(2)
         err_console.print(
             f"[red]internal error:[/] {type(exc).__name__}: {escape(str(exc))} "
             "(a bug in rq: rerun with --debug for the traceback and report it)",

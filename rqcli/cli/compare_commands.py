@@ -59,13 +59,19 @@ def plan(
     episodes: Annotated[
         int, typer.Option(help="Episodes to run with the planner in the loop.")
     ] = 10,
-    seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
+    seed: Annotated[
+        int, typer.Option(help="Episode i is seeded seed + i (default: rq eval's episodes).")
+    ] = 1_000_000,
     max_steps: Annotated[int | None, typer.Option(help="Cut episodes after N decisions.")] = None,
     prior_temperature: Annotated[
         float | None, typer.Option(help="Boltzmann temperature for a plain DQN prior.")
     ] = None,
     no_prior_in_tree: Annotated[
-        bool, typer.Option(help="MCTS: leave log pi out of the tree policy (authors' code).")
+        bool,
+        typer.Option(
+            "--no-prior-in-tree",
+            help="MCTS: leave log pi out of the tree policy (authors' code).",
+        ),
     ] = False,
     workers: Annotated[
         int,
@@ -120,6 +126,10 @@ def plan(
     else:
         raise RQError(f"unknown --planner '{planner}'; choose auto, mcts or mppi")
     per_episode = max_steps or task_obj.max_episode_steps
+    if out is not None:
+        from rqcli.run_dirs import check_new_output
+
+        check_new_output(out, "plan")  # before planning, not after
     bar, tid = Progress(console=err_console, disable=as_json), None
 
     def advance(i: int, step: int) -> None:
@@ -154,12 +164,9 @@ def plan(
 
 
 def _seeds(text: str) -> list[int]:
-    try:
-        return [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise RQError(
-            f"--seeds expects comma-separated integers like 0,1,2, got '{text}'"
-        ) from None
+    from rqcli.checks import parse_int_list
+
+    return parse_int_list(text, "--seeds")
 
 
 @app.command("compare")
@@ -221,7 +228,7 @@ def compare_cmd(
     from rqcli.comparison import compare, make_progress
 
     kw = dict(
-        methods=[m.strip() for m in methods.split(",") if m.strip()],
+        methods=methods,
         timesteps=timesteps,
         seeds=_seeds(seeds),
         episodes=episodes,

@@ -50,9 +50,12 @@ def eval_cmd(
     """Evaluate a policy: basic / add-on / total returns, success and the task's metrics."""
     from rqcli.evaluation import evaluate, summary_table, write_eval_outputs
     from rqcli.inputs import resolve_eval_target
+    from rqcli.run_dirs import check_new_output
 
     model, notice = resolve_model(model, load_final, load_best, load_checkpoint)
     task_obj, addon_obj = resolve_eval_target(model, task, addon)
+    if out is not None:
+        check_new_output(out, "evaluation")  # before the episodes, not after
     result = evaluate(
         model,
         task_obj,
@@ -80,9 +83,13 @@ def render(
         str | None, typer.Option("--task", "--env", help="Task (default: the run's).")
     ] = None,
     episodes: Annotated[int, typer.Option(help="Episodes to render.")] = 1,
-    seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
+    seed: Annotated[
+        int, typer.Option(help="Episode i is seeded seed + i (default: rq eval's episodes).")
+    ] = 1_000_000,
     out: Annotated[Path, typer.Option(help="Output .gif or .mp4.")] = Path("episode.gif"),
-    max_steps: Annotated[int | None, typer.Option(help="Cut each episode after N steps.")] = None,
+    max_steps: Annotated[
+        int | None, typer.Option(min=1, help="Cut each episode after N steps.")
+    ] = None,
     fps: Annotated[int | None, typer.Option(help="Frames per second (default: the env's).")] = None,
     every: Annotated[int, typer.Option(help="Keep one frame in K.")] = 1,
     stochastic: Annotated[bool, typer.Option(help="Sample actions.")] = False,
@@ -120,9 +127,13 @@ def trajectories(
         str | None, typer.Option("--task", "--env", help="Task (default: the first run's).")
     ] = None,
     episodes: Annotated[int, typer.Option(help="Episodes per model.")] = 1,
-    seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
+    seed: Annotated[
+        int, typer.Option(help="Episode i is seeded seed + i (default: rq eval's episodes).")
+    ] = 1_000_000,
     out: Annotated[Path, typer.Option(help="Output PNG.")] = Path("trajectories.png"),
-    max_steps: Annotated[int | None, typer.Option(help="Cut each episode after N steps.")] = None,
+    max_steps: Annotated[
+        int | None, typer.Option(min=1, help="Cut each episode after N steps.")
+    ] = None,
 ) -> None:
     """Plot trajectories (CartPole x(t), parking paths with bay lines, MuJoCo x-y, ...)."""
     from rqcli.inputs import infer_task, labelled_models

@@ -16,6 +16,7 @@ from rqcli.cli.app import (
     err_console,
     print_json,
 )
+from rqcli.errors import RQError
 
 
 @app.command()
@@ -41,10 +42,14 @@ def envs(as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = 
         extra = f" ({note}" if note else ""
         details.append(
             f"[bold]{escape(r['task'])}[/]{escape(extra)}: r = {escape(r['basic_reward'])}; "
-            f"success = {escape(r['success'])}; metrics: {escape(', '.join(r['metrics']))}"
+            f"success = {escape(r['success'])}; metrics: {escape(', '.join(r['metrics']))}; "
+            f"add-on features: {escape(', '.join(r['addon_features']))}"
         )
     console.print(table)
-    console.print("basic reward r, success and metrics per task:")
+    console.print(
+        "basic reward r, success, metrics and the features a YAML add-on may name (besides "
+        "obs, action, next_obs, info) per task:"
+    )
     for line in details:
         console.print(line, highlight=False)
 
@@ -68,6 +73,9 @@ def addon_check(
         if result["errors"]:
             raise typer.Exit(2)
         return
+    if result["errors"]:  # the add-on failed: that one line is the answer, no table
+        more = len(result["errors"]) - 1
+        raise RQError(result["errors"][0] + (f" (and {more} more errors)" if more else ""))
     console.print(
         f"[bold]{result['addon']}[/] ({result['kind']}: {result['definition']}) on task "
         f"[bold]{result['task']}[/], {steps} random steps, {result['episodes_finished']} episodes finished"

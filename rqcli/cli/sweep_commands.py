@@ -50,6 +50,7 @@ def sweep_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="Print front.json on stdout.")] = False,
 ) -> None:
     """Residual runs over a grid of omega' x seeds: the front of basic vs add-on return."""
+    from rqcli.checks import parse_int_list
     from rqcli.cli.app import alpha_hat_flag
     from rqcli.comparison import make_progress
     from rqcli.sweep import sweep
@@ -59,7 +60,7 @@ def sweep_cmd(
         task=task,
         omega_primes=omega_prime,
         alpha_hat=alpha_hat_flag(alpha_hat),
-        seeds=[s.strip() for s in seeds.split(",") if s.strip()],
+        seeds=parse_int_list(seeds, "--seeds"),
         timesteps=timesteps,
         episodes=episodes,
         out=out,

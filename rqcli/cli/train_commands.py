@@ -29,6 +29,17 @@ from rqcli.cli.app import (
 from rqcli.errors import RQError
 
 
+def warn_no_evaluation(eval_episodes: int) -> None:
+    if eval_episodes == 0:
+        import warnings
+
+        warnings.warn(
+            "--eval-episodes 0: no final evaluation, so metrics.json has no returns and whether "
+            "the task was kept is not checked",
+            stacklevel=2,
+        )
+
+
 @app.command("train-prior")
 def train_prior_cmd(
     task: Annotated[
@@ -76,9 +87,12 @@ def train_prior_cmd(
     from rqcli import imitation_priors, training
 
     progress = not as_json
+    warn_no_evaluation(eval_episodes)
     overrides = training_overrides(hp, demo_episodes)
     if init_from is not None and (resume is not None or method != "rl"):
         raise RQError("--init-from starts a new RL run: drop --resume / --method gail|bc")
+    if extra_timesteps is not None and resume is None:
+        raise RQError("--extra-timesteps extends a run: give it with --resume RUN")
     if resume is not None:
         result = training.resume(
             resume, progress=progress, eval_episodes=eval_episodes, extra_timesteps=extra_timesteps
@@ -149,6 +163,8 @@ def _report_run(result, as_json: bool) -> None:
     kept = result.metrics.get("kept_task")
     if kept:
         console.print(kept["line"])
+    if result.metrics.get("note"):
+        console.print(f"note: {result.metrics['note']}", highlight=False)
 
 
 @app.command()
@@ -242,6 +258,9 @@ def customize(
     from rqcli import customization as lib
     from rqcli import training
 
+    if extra_timesteps is not None and resume is None:
+        raise RQError("--extra-timesteps extends a run: give it with --resume RUN")
+    warn_no_evaluation(eval_episodes)
     prior, notice = resolve_model(prior, load_final, load_best, load_checkpoint)
     if resume is not None:
         result = training.resume(

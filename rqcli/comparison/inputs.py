@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 
-from rqcli.checks import check_count, check_seed, is_int
+from rqcli.checks import check_count, check_seed, check_unique, is_int, split_list
 from rqcli.comparison.methods import MCTS_DEFAULTS, MCTS_KEYS, METHODS
 from rqcli.errors import RQError
 
@@ -30,9 +30,9 @@ if TYPE_CHECKING:
 
 # ---- names and counts ----------------------------------------------------------------------
 def _check_methods(methods: Iterable[str]) -> list[str]:
-    """Known methods, de-duplicated in order (a comma-separated string is split)."""
-    if isinstance(methods, str):
-        methods = [m.strip() for m in methods.split(",") if m.strip()]
+    """Known methods, each once (a comma-separated string is split)."""
+    methods = split_list(methods, "--methods") if isinstance(methods, str) else list(methods)
+    check_unique(methods, "--methods")
     out: list[str] = []
     for m in methods:
         if m not in METHODS:
@@ -45,9 +45,9 @@ def _check_methods(methods: Iterable[str]) -> list[str]:
 
 
 def _check_seeds(seeds: Iterable[int] | int) -> list[int]:
-    """Integer seeds in [0, 2**31 - 1], de-duplicated in order (one int is one seed)."""
-    if is_int(seeds):
-        seeds = [seeds]
+    """Integer seeds in [0, 2**31 - 1], each once (one int is one seed)."""
+    seeds = [seeds] if is_int(seeds) else list(seeds)
+    check_unique(seeds, "--seeds")
     out: list[int] = []
     for s in seeds:
         s = check_seed(s, "seeds")
@@ -127,18 +127,25 @@ def check_mcts_keys(mcts_kwargs: Mapping[str, Any] | None) -> None:
         )
 
 
-def check_out(out: str | os.PathLike) -> Path:
-    """``out`` as a Path (it must be a directory if it exists); nothing is created yet."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise RQError(f"--out {out} exists and is not a directory")
-    return out
+def check_out(out: str | os.PathLike, kind: str = "compare") -> Path:
+    """``out`` as a Path: new, empty, or this kind's own earlier output (its finished units are
+    reused); anything else is refused (:func:`rqcli.run_dirs.check_new_output`). Nothing is
+    created yet."""
+    from rqcli.run_dirs import check_new_output
+
+    return check_new_output(out, kind, kind=kind)
 
 
-def out_dir(out: str | os.PathLike) -> Path:
-    """``out`` as a Path, with ``out/runs`` created (``out`` must be a directory if it exists)."""
-    out = check_out(out)
-    (out / "runs").mkdir(parents=True, exist_ok=True)
+def out_dir(out: str | os.PathLike, kind: str = "compare") -> Path:
+    """``out`` as a Path, checked by :func:`check_out`, marked as ``kind``'s, with ``out/runs``."""
+    from rqcli.run_dirs import mark_output
+
+    out = check_out(out, kind)
+    mark_output(out, kind)
+    try:
+        (out / "runs").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RQError(f"cannot create {out / 'runs'}: {exc.strerror or exc}") from None
     return out
 
 

@@ -19,6 +19,8 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any
 
+from rqcli.errors import RQError
+
 __all__ = ["Planner", "SearchStats"]
 
 
@@ -76,3 +78,17 @@ class Planner(ABC):
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def prior_discount(prior: Any, gamma: float | None, default: float = 0.99) -> float:
+    """The planner's discount: ``gamma`` if given, else the prior's training discount (read
+    from its zip: checked, since a file may say anything), else ``default``."""
+    if gamma is not None:
+        return float(gamma)
+    value = getattr(getattr(prior, "model", None), "gamma", default)
+    ok = isinstance(value, int | float) and not isinstance(value, bool)
+    if not (ok and 0.0 < value <= 1.0):  # NaN fails every comparison
+        raise RQError(
+            f"the prior's zip records gamma = {value!r}, not a discount in (0, 1]; pass --gamma G"
+        )
+    return float(value)

@@ -27,7 +27,7 @@ import numpy as np
 import torch as th
 
 from rqcli.errors import RQError
-from rqcli.planning.base import Planner, SearchStats
+from rqcli.planning.base import Planner, SearchStats, prior_discount
 from rqcli.planning.simulators import restore
 
 __all__ = ["MPPISettings", "ResidualMPPI", "mppi_update"]
@@ -84,9 +84,7 @@ class MPPISettings:
             raise RQError(f"simulator must be 'auto' or 'loop'; got {self.simulator!r}")
 
     def discount(self, prior: Any) -> float:
-        if self.gamma is not None:
-            return float(self.gamma)
-        return float(getattr(getattr(prior, "model", None), "gamma", 0.99))
+        return prior_discount(prior, self.gamma)
 
     def as_dict(self) -> dict[str, Any]:
         return {"planner": "mppi", **asdict(self)}

@@ -81,9 +81,9 @@ class PlanSettings:
 
     def discount(self, prior: Any) -> float:
         """gamma, or (None) the prior's training discount ``prior.model.gamma``, else 0.99."""
-        if self.gamma is not None:
-            return float(self.gamma)
-        return float(getattr(getattr(prior, "model", None), "gamma", DEFAULT_GAMMA))
+        from rqcli.planning.base import prior_discount
+
+        return prior_discount(prior, self.gamma, DEFAULT_GAMMA)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)

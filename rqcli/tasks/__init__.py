@@ -90,12 +90,34 @@ def _import_env_families(env_id: str) -> None:
             pass
 
 
-def get_task(name: str) -> Task:
-    """A paper task by name, else any gymnasium env id / ``module:Class`` as a generic task."""
+def get_task(name: str, recorded_in: str | None = None) -> Task:
+    """A paper task by name, else any gymnasium env id / ``module:Class`` as a generic task.
+
+    ``recorded_in``: the file the name was read from (a run's config.yaml, rl_zoo3's args.yml,
+    an add-on's ``task:``). A name read from data resolves only to rq's tasks or an id already
+    registered with gymnasium: ``module:Class`` would import and call code named by a file.
+    """
     if not isinstance(name, str) or not name:
-        raise RQError("a task name is required; run `rq envs` to list them")
+        where = f" in {recorded_in}" if recorded_in else ""
+        raise RQError(f"a task name is required{where}; run `rq envs` to list them")
     if name in TASKS:
         return TASKS[name]
     if name.lower() in TASKS:
         return TASKS[name.lower()]
-    return generic_task(name)
+    if recorded_in is not None:
+        _import_env_families(name)
+        if ":" in name or name not in gym.registry:
+            raise RQError(
+                f"{recorded_in} names task '{name}', which is not an rq task or a registered "
+                "gymnasium id; rq imports code for a task only when --task names it"
+            )
+    key = name if ":" in name else None
+    if key is None and name in _GENERIC:
+        return _GENERIC[name]
+    task = generic_task(name)
+    if key is None:
+        _GENERIC[name] = task  # one Task per id: add-ons compare tasks by their features
+    return task
+
+
+_GENERIC: dict[str, Task] = {}

@@ -17,15 +17,16 @@ import gymnasium as gym
 import numpy as np
 
 
-def _rewards_dir() -> Path:
-    """The shipped add-ons: ``rqcli/rewards/`` in an installed wheel (package data mapped from
-    the checkout's top-level ``rewards/``, see pyproject.toml), else the checkout's ``rewards/``."""
+def _shipped_dir(checkout: str, installed: str) -> Path:
+    """A shipped folder: ``rqcli/<installed>/`` in an installed wheel (package data mapped from
+    the checkout's top-level ``<checkout>/``, see pyproject.toml), else the checkout's own."""
     package = Path(__file__).resolve().parents[1]
-    installed = package / "rewards"
-    return installed if installed.is_dir() else package.parent / "rewards"
+    inside = package / installed
+    return inside if inside.is_dir() else package.parent / checkout
 
 
-REWARDS_DIR = _rewards_dir()
+REWARDS_DIR = _shipped_dir("rewards", "rewards")  # the shipped add-ons
+PRIORS_DIR = _shipped_dir("priors", "shipped_priors")  # the shipped priors, TASK/ALGO.zip
 
 # features(env_unwrapped, obs, action, next_obs, env_reward, info) -> {name: value}
 FeatureFn = Callable[[Any, Any, Any, Any, float, dict], dict[str, float]]
@@ -97,6 +98,7 @@ class Task:
             "basic_reward": self.basic_text,
             "default_addon": self.addon_text or "-",
             "metrics": [m.name for m in self.metrics],
+            "addon_features": list(self.feature_names),  # the names a YAML add-on may use
             "success": self.success_text or "-",
             "max_episode_steps": self.max_episode_steps,
         }
