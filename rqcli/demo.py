@@ -67,7 +67,7 @@ def run_demo(
     timesteps = check_optional_count(timesteps, "--timesteps")
     # a file, under a file, unwritable, or holding what no demo wrote: refused; a demo's own
     # earlier output is continued (its trained prior is reused)
-    out = check_new_output(out, "demo", kind="demo")
+    out = check_new_output(out, "rq demo", kind="demo")
     mark_output(out, "demo")
     prior_budget, budget = DEMO_BUDGETS.get(task_obj.name, (100_000, 50_000))
     if timesteps is not None:

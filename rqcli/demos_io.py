@@ -152,7 +152,7 @@ def save_demos(trajs, path: str | Path) -> Path:
 
     datasets.disable_progress_bars()
     path = Path(path)
-    check_new_output(path, "demonstrations")
+    check_new_output(path, "rq demos")
     path.parent.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:

@@ -370,7 +370,7 @@ def episodes_csv(records: list[dict]) -> str:
 
 def write_eval_outputs(result: dict[str, Any], out_dir: str | os.PathLike) -> dict[str, Path]:
     """Write ``metrics.json`` (the summary, exactly) and ``episodes.csv`` atomically to ``out_dir``."""
-    out = check_new_output(out_dir, "evaluation")
+    out = check_new_output(out_dir, "rq eval")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

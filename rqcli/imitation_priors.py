@@ -74,7 +74,7 @@ def collect_demos(
     episodes = check_count(episodes, "--episodes (demonstration episodes)")
     seed = check_seed(seed)
     if out is not None:
-        check_new_output(out, "demonstrations")  # before the rollouts, not after
+        check_new_output(out, "rq demos")  # before the rollouts, not after
     model = load_model(expert, task)
     venv = make_vec_env(task, channel="basic", n_envs=1, seed=seed)
     trajs = rollout.rollout(

@@ -247,7 +247,7 @@ def check_new_output(out: str | Path, what: str, kind: str | None = None) -> Pat
         if entries and not (kind and _output_kind(path) == kind):
             shown = ", ".join(sorted(entries)[:3]) + (", ..." if len(entries) > 3 else "")
             raise RQError(
-                f"--out {out} already holds files ({shown}) that this {what} did not write; "
+                f"--out {out} already holds files ({shown}) that {what} did not write; "
                 "choose a new or empty directory (nothing was changed)"
             )
     return path

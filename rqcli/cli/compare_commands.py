@@ -129,7 +129,7 @@ def plan(
     if out is not None:
         from rqcli.run_dirs import check_new_output
 
-        check_new_output(out, "plan")  # before planning, not after
+        check_new_output(out, "rq plan")  # before planning, not after
     bar, tid = Progress(console=err_console, disable=as_json), None
 
     def advance(i: int, step: int) -> None:

@@ -55,7 +55,7 @@ def eval_cmd(
     model, notice = resolve_model(model, load_final, load_best, load_checkpoint)
     task_obj, addon_obj = resolve_eval_target(model, task, addon)
     if out is not None:
-        check_new_output(out, "evaluation")  # before the episodes, not after
+        check_new_output(out, "rq eval")  # before the episodes, not after
     result = evaluate(
         model,
         task_obj,

@@ -133,7 +133,7 @@ def check_out(out: str | os.PathLike, kind: str = "compare") -> Path:
     created yet."""
     from rqcli.run_dirs import check_new_output
 
-    return check_new_output(out, kind, kind=kind)
+    return check_new_output(out, f"rq {kind}", kind=kind)
 
 
 def out_dir(out: str | os.PathLike, kind: str = "compare") -> Path:
