@@ -11,7 +11,6 @@ Prior-term scale and ``--omega-prime auto|prior``: :mod:`rqcli.omega`.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -29,9 +28,10 @@ from rqcli.config import (
     schedule_specs,
     yaml_safe,
 )
+from rqcli.delivery import KeptSelection, finish_customization
 from rqcli.errors import RQError
 from rqcli.eval_curve import CURVE_FILE, EvalCurve
-from rqcli.inputs import infer_task, run_config
+from rqcli.inputs import infer_task, prior_run_hyperparams
 from rqcli.omega import (
     check_addon_offset,
     default_knob,
@@ -43,11 +43,10 @@ from rqcli.omega import (
 )
 from rqcli.priors import PriorPolicy
 from rqcli.run_dirs import check_out_dir
-from rqcli.runs import claim_run_dir, write_metrics, write_run_files
+from rqcli.runs import claim_run_dir, write_run_files
 from rqcli.runtime import configure_torch, resolve_device
 from rqcli.serialization import file_hash, load_prior
-from rqcli.sources import ModelSource, resolve_source
-from rqcli.task_kept import TaskLossWarning, check_task_kept
+from rqcli.sources import resolve_source
 from rqcli.tasks import Task
 from rqcli.training import RunResult, _learn, check_timesteps
 
@@ -56,15 +55,6 @@ SAC_FAMILY = {"sac", "residual-sac"}
 # The prior's own temperature and budget are not the customization's; its n_envs is (one
 # gradient round per n_envs env steps, as the prior was trained).
 _DROP_FROM_PRIOR = {"alpha", "ent_coef", "n_timesteps", "eval_freq"}
-
-
-def prior_run_hyperparams(source: ModelSource) -> tuple[str | None, dict]:
-    """(algo, hyperparameters) of an rq prior run; rl_zoo3 runs and bare zips give (None, {})."""
-    if source.layout != "rq":
-        return None, {}
-    cfg = run_config(source.zip)
-    hp = cfg.get("hyperparams") or cfg.get("generator_hyperparams") or {}
-    return cfg.get("algo"), dict(hp)
 
 
 @dataclass
@@ -93,6 +83,10 @@ class CustomizeSettings:
     :param eval_points: instead of ``eval_every``: that many evaluations evenly spaced over
         the run's budget (``eval_every = timesteps // eval_points``)
     :param eval_curve_episodes: episodes of each of those evaluations
+    :param select_points: evaluations on selection episodes over the run, of which the best
+        that kept the task is delivered, else the prior (:mod:`rqcli.delivery`); 0: the last
+        weights are delivered (the paper's protocol; what comparisons use)
+    :param select_episodes: episodes of each selection evaluation
     :param device: torch device of the networks: ``cpu`` (default), ``cuda[:N]``, ``mps`` or
         ``auto`` (:func:`rqcli.runtime.resolve_device`)
     """
@@ -114,6 +108,8 @@ class CustomizeSettings:
     eval_every: int | None = None
     eval_points: int | None = None
     eval_curve_episodes: int = 20
+    select_points: int = 10
+    select_episodes: int = 10
     device: str = "cpu"
 
     @classmethod
@@ -131,6 +127,8 @@ class CustomizeSettings:
         check_seed(self.seed)
         check_count(self.eval_episodes, "--eval-episodes", minimum=0)
         check_count(self.eval_curve_episodes, "--eval-curve-episodes")
+        check_count(self.select_points, "--select-points", minimum=0)
+        check_count(self.select_episodes, "--select-episodes")
         for flag, value in (
             ("--eval-every", self.eval_every),
             ("eval_points", self.eval_points),
@@ -220,6 +218,7 @@ def customize(
         if start is not None:
             hp_all["alpha_hat"] = f"auto_{start:.6g}"  # recorded as SB3's auto_<start>
     total = int(s.timesteps if s.timesteps is not None else hp_all.get("n_timesteps", 1e5))
+    selecting = s.select_points > 0 and method != "full"
     hp_all["n_timesteps"] = total
     if s.eval_every is not None and s.eval_points is not None:
         raise RQError("give eval_every or eval_points, not both")
@@ -255,6 +254,7 @@ def customize(
         "checkpoint_every": s.checkpoint_every,
         "eval_every": eval_every,
         "eval_curve_episodes": s.eval_curve_episodes if eval_every else None,
+        "select": {"points": s.select_points, "episodes": s.select_episodes} if selecting else None,
     }
     with claim_run_dir(out, runs_root, task.name, algo, s.seed, command) as run_dir:
         # a set-up failure (bad --hp) removes what the claim made
@@ -279,6 +279,11 @@ def customize(
             if eval_every
             else []
         )
+        if selecting:  # the delivered model is the best checkpoint that kept the task
+            every = max(total // s.select_points, 1)
+            curve.append(
+                KeptSelection(task, addon_obj, prior_obj, run_dir, every, s.select_episodes)
+            )
         result = _learn(
             model,
             run_dir,
@@ -288,7 +293,7 @@ def customize(
             algo,
             progress,
             s.checkpoint_every,
-            s.eval_episodes,
+            0 if selecting else s.eval_episodes,  # the delivered model is evaluated after
             reset=True,
             curve=None,
             addon=addon_obj,
@@ -296,27 +301,17 @@ def customize(
             best_model=False,
             extra_callbacks=curve,
         )
-    result.metrics["prior_scale"] = scale.as_dict()
+    extra = {"prior_scale": scale.as_dict()}
     if prior_obj.algo in ("ppo", "a2c", "trpo", "bc"):
-        result.metrics["note"] = (
+        extra["note"] = (
             f"the {prior_obj.algo.upper()} prior stays as it is; what was learned is a residual "
             f"Q-function over its log pi ({algo}, off-policy), so the customized model is a "
             f"{algo} zip that carries the prior inside (docs/method.md)"
         )
-    if s.eval_episodes > 0 and method != "full":
-        # the customized policy's deterministic row is the final evaluation just made
-        kept = check_task_kept(
-            prior_obj,
-            result.model_path,
-            task,
-            addon_obj,
-            s.eval_episodes,
-            customized_deterministic=result.metrics.get("eval"),
-        )
-        result.metrics["kept_task"] = kept
-        for line in kept["warnings"]:
-            warnings.warn(line, TaskLossWarning, stacklevel=2)
-    write_metrics(run_dir, result.metrics)
+    kept_prior = prior_obj if method != "full" else None
+    finish_customization(
+        result, model, kept_prior, task, addon_obj, s.eval_episodes, selecting, extra
+    )
     return result
 
 

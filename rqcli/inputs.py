@@ -116,3 +116,12 @@ def labelled_models(items: list[str]) -> dict[str, str]:
             raise RQError(f"model file not found: {path}")
         labelled[label] = path
     return labelled
+
+
+def prior_run_hyperparams(source: ModelSource) -> tuple[str | None, dict]:
+    """(algo, hyperparameters) of an rq prior run; rl_zoo3 runs and bare zips give (None, {})."""
+    if source.layout != "rq":
+        return None, {}
+    cfg = run_config(source.zip)
+    hp = cfg.get("hyperparams") or cfg.get("generator_hyperparams") or {}
+    return cfg.get("algo"), dict(hp)

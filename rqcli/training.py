@@ -29,6 +29,7 @@ from rqcli.checkpoints import (
 )
 from rqcli.checks import check_count, check_run_record, check_seed
 from rqcli.config import algo_kwargs, resolve_hyperparams, schedule_specs, yaml_safe
+from rqcli.delivery import finish_resumed, last_weights, resumed_selection
 from rqcli.errors import RQError
 from rqcli.periodic_eval import PeriodicEval
 from rqcli.replay_store import BUFFER_FILE, load_replay_buffer
@@ -353,10 +354,10 @@ def resume(
             )
         task = get_task(config.get("task"), recorded_in=f"{run_dir / 'config.yaml'}")
         addon_obj = _resume_inputs(run_dir, config, task, prior, addon)
-        if (run_dir / "model.zip").exists():
+        if (run_dir / "model.zip").exists():  # finished: its last weights (a delivered run's too)
             from rqcli.zipdata import read_zip_data
 
-            done = read_zip_data(run_dir / "model.zip").get("num_timesteps")
+            done = read_zip_data(last_weights(run_dir)).get("num_timesteps")
             check_extension(run_dir, state, done, extra_timesteps)
         total = int(config["timesteps"]) + int(extra_timesteps or 0)
         if extra_timesteps:
@@ -404,17 +405,16 @@ def resume(
             config["algo"],
             progress,
             config.get("checkpoint_every"),
-            eval_episodes,
+            0 if config.get("select") else eval_episodes,  # then the delivered one is evaluated
             reset=False,
             curve=read_curve(ckpt / "learning_curve.csv"),
             addon=addon_obj,
             channel=channel,
             best_model=config.get("kind") == "prior",
+            extra_callbacks=resumed_selection(config, run_dir, task, addon_obj, model),
             wall_before=float(state.get("train_wall_time_s") or 0.0),
         )
-        if config.get("prior_scale"):
-            result.metrics["prior_scale"] = config["prior_scale"]
-            write_metrics(run_dir, result.metrics)
+        finish_resumed(result, model, config, task, addon_obj, eval_episodes)
         return result
 
 

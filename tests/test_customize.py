@@ -95,6 +95,7 @@ def test_customize_soft_dqn_cartpole_prior(tmp_path, priors):
         out=tmp_path / "run",
         eval_episodes=0,
         progress=False,
+        select_points=0,
         hp=DQN_HP,
         on_scale=scales.append,
         command=["rq", "customize"],
@@ -239,6 +240,7 @@ def test_customized_run_resumes_with_its_prior(tmp_path, priors):
         out=out,
         eval_episodes=0,
         progress=False,
+        select_points=0,
         hp=DQN_HP,
         checkpoint_every=100,
     )
@@ -627,7 +629,8 @@ def test_a_zero_addon_gives_back_the_prior(tmp_path, kind, settings):
     def distance(steps: int) -> tuple[float, float]:
         result = customize(
             prior_path, zero, task="cartpole", timesteps=steps, out=tmp_path / f"run{steps}",
-            eval_episodes=0, progress=False, **settings,
+            eval_episodes=0, progress=False,
+        select_points=0, **settings,
             hp=["policy_kwargs=dict(net_arch=[16, 16])", "learning_starts=100"],
         )  # fmt: skip
         model = load_model(result.model_path)
@@ -762,7 +765,8 @@ def test_a_zero_addon_gives_back_a_sac_prior(tmp_path):
         addon.write_text(f"task: mountaincar\nexpression: {expression}\n")
         result = customize(
             prior_path, addon, task="mountaincar", timesteps=3000, out=tmp_path / name,
-            omega_prime=0.1, alpha_hat="omega", eval_episodes=0, progress=False, hp=hp,
+            omega_prime=0.1, alpha_hat="omega", eval_episodes=0, progress=False,
+        select_points=0, hp=hp,
         )  # fmt: skip
         custom = load_model(result.model_path)
         with th.no_grad():
@@ -803,7 +807,8 @@ def test_critic_warmup_holds_the_actor_while_the_critics_learn(tmp_path):
         result = customize(
             prior_path, MC_ADDON, task="mountaincar", timesteps=steps,
             out=tmp_path / f"run{steps}", omega_prime=0.1, alpha_hat="auto",
-            eval_episodes=0, progress=False, hp=hp, checkpoint_every=steps,
+            eval_episodes=0, progress=False,
+        select_points=0, hp=hp, checkpoint_every=steps,
         )  # fmt: skip
         return load_model(result.model_path, MOUNTAINCAR)
 

@@ -89,7 +89,7 @@ def _vecnormalize(path: Path, obs_rms: dict, **attrs) -> Path:
     from rqcli.tasks import CARTPOLE
 
     venv = VecNormalize(DummyVecEnv([CARTPOLE.make]), norm_reward=False)
-    venv.obs_rms.mean = np.asarray(obs_rms["mean"], dtype=np.float64)
+    venv.obs_rms.mean = np.asarray(obs_rms["mean"])  # an object array stays one
     venv.obs_rms.var = np.asarray(obs_rms["var"], dtype=np.float64)
     for key, value in attrs.items():
         setattr(venv, key, value)
@@ -287,6 +287,7 @@ def ws(tmp_path_factory):
         "nan_mean": dict(obs_rms={"mean": [float("nan")] * 4, "var": var, "count": 1.0}),
         "neg_var": dict(obs_rms={"mean": mean, "var": [-1.0] * 4, "count": 1.0}),
         "text_clip": dict(obs_rms={"mean": mean, "var": var, "count": 1.0}, clip_obs="ten"),
+        "object": dict(obs_rms={"mean": np.array([{"a": 1}] * 4, dtype=object), "var": var}),
         "payload": None,
     }
     for name, spec in vn_cases.items():
@@ -566,7 +567,7 @@ CASES: list[tuple[str, list[str]]] = [
     ],
     *[
         (f"vecnormalize-{n}", ["eval", f"vn_{n}/model.zip", *C, "--episodes", "1"])
-        for n in ("shape", "nan_mean", "neg_var", "text_clip")
+        for n in ("shape", "nan_mean", "neg_var", "text_clip", "object")
     ],
     # ---- run records of the wrong types ----
     *[
@@ -775,3 +776,21 @@ def test_a_full_disk_is_one_line_and_leaves_no_partial_file(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert len(lines) == 1 and lines[0].startswith("error: cannot write"), proc.stderr
     assert not [p for p in tmp_path.rglob("*") if ".tmp" in p.name]
+
+
+def test_a_replay_buffer_whose_position_is_past_its_size_is_refused(tmp_path):
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    from rqcli.errors import RQError
+    from rqcli.replay_store import load_replay_buffer, save_replay_buffer
+    from rqcli.tasks import CARTPOLE
+
+    obs_space, act_space = CARTPOLE.spaces()
+    rb = ReplayBuffer(8, obs_space, act_space)
+    save_replay_buffer(rb, tmp_path / "rb.npz")
+    with np.load(tmp_path / "rb.npz") as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["_meta"] = np.array([12, 0, 8, 1])  # pos 12 in a buffer of 8
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(RQError, match="records position 12 .* in a buffer of 8: damaged"):
+        load_replay_buffer(ReplayBuffer(8, obs_space, act_space), tmp_path / "bad.npz")

@@ -26,6 +26,7 @@ from rqcli.cli.app import (
     print_notice,
     resolve_model,
 )
+from rqcli.delivery import PRIOR_DELIVERED
 from rqcli.errors import RQError
 
 
@@ -165,6 +166,9 @@ def _report_run(result, as_json: bool) -> None:
         console.print(kept["line"])
     if result.metrics.get("note"):
         console.print(f"note: {result.metrics['note']}", highlight=False)
+    delivered = result.metrics.get("delivered")
+    if delivered:
+        console.print(delivered["line"], highlight=False)
 
 
 @app.command()
@@ -247,6 +251,14 @@ def customize(
         Path | None, typer.Option(help="Continue an interrupted customization run.")
     ] = None,
     extra_timesteps: ExtraStepsOption = None,
+    select_points: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="Evaluations over the run; the best that kept the task is delivered, else the "
+            "prior (exit 3). 0: deliver the last weights.",
+        ),
+    ] = 10,
     eval_episodes: EvalEpisodesOption = 20,
     device: DeviceOption = "cpu",
     as_json: MetricsJsonOption = False,
@@ -298,9 +310,12 @@ def customize(
         warmstart_scale=warmstart_scale,
         checkpoint_every=checkpoint_every,
         eval_episodes=eval_episodes,
+        select_points=select_points,
         device=device,
         progress=not as_json,
         on_scale=show_scale,
     )
     print_notice(notice)
     _report_run(result, as_json)
+    if (result.metrics.get("delivered") or {}).get("kind") == "prior":
+        raise typer.Exit(PRIOR_DELIVERED)  # scripts: no checkpoint kept the task

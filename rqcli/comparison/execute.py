@@ -170,6 +170,7 @@ def _train(spec: UnitSpec, ctx: UnitContext, prior, addon, task) -> None:
                 seed=spec.seed,
                 out=work,
                 eval_episodes=0,
+                select_points=0,  # a comparison scores each method's last weights (the paper's)
                 progress=False,
                 command=command,
                 **spec.train_kw,
