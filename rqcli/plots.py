@@ -206,8 +206,10 @@ def trajectory_plot(
     deterministic: bool = True,
     max_steps: int | None = None,
     title: str | None = None,
+    targets: dict[str, float] | None = None,
 ) -> dict[str, Any]:
-    """Overlay the trajectories of several models (label -> model or zip path) on one plot.
+    """Overlay the trajectories of several models (label -> model or zip path) on one plot;
+    ``targets`` ({label: y}) draws the user's reference lines (e.g. ``{"x = 0.5": 0.5}``).
 
     Every model runs the same episodes (seeds ``seed .. seed + episodes - 1``). Returns
     ``{"path": Path, "kind": name, "trajectories": {label: [{"seed", "a", "b", "record"}]}}``
@@ -281,6 +283,10 @@ def trajectory_plot(
         lanes = int(task_obj.config.get("lanes_count", 3)) if task_obj.config else 3
         ax.set_yticks(range(lanes))
         ax.set_ylim(-0.6, lanes - 0.4)
+    for (name, y), color in zip(
+        (targets or {}).items(), ("darkgreen", "purple", "olive"), strict=False
+    ):
+        ax.axhline(float(y), color=color, linewidth=1.4, linestyle="-.", label=f"target {name}")
     if kind.invert_y:
         ax.invert_yaxis()
     if kind.equal_aspect:
@@ -293,8 +299,11 @@ def trajectory_plot(
     ax.legend(loc="best")
     if side:  # what the numbers say: each policy's distribution of the metric over the episodes
         _metric_panel(fig.add_subplot(1, 2, 2), trajectories, metric)
+    references = [
+        line.get_label() for line in ax.get_lines() if not line.get_label().startswith("_")
+    ]
     path = _save(fig, out)
-    return {"path": path, "kind": kind.name, "trajectories": trajectories}
+    return {"path": path, "kind": kind.name, "trajectories": trajectories, "legend": references}
 
 
 def _metric_panel(ax, trajectories: dict[str, list[dict]], metric) -> None:

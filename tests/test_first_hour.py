@@ -124,3 +124,11 @@ def test_help_names_flags_whole():
     plan = _help("plan", 100)
     assert "--no-no-" not in plan and "--no-prior-in-tree" in plan
     assert "--prior-temperature" in _help("customize", 80)
+
+
+def test_trajectories_draw_the_users_target(tmp_path):
+    from rqcli.plots import trajectory_plot
+
+    result = trajectory_plot({"prior": REPO / "priors/cartpole/soft-dqn.zip"}, "cartpole",
+                             out=tmp_path / "t.png", max_steps=20, targets={"0.5": 0.5})  # fmt: skip
+    assert "target 0.5" in result["legend"] and result["path"].stat().st_size > 0

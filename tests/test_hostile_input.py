@@ -503,6 +503,14 @@ CASES: list[tuple[str, list[str]]] = [
         ["trajectories", "prior.zip", *C, "--max-steps", "0", "--out", "t.png"],
     ),
     ("render-max-steps-zero", ["render", "prior.zip", *C, "--max-steps", "0", "--out", "e.gif"]),
+    (
+        "trajectories-target-text",
+        ["trajectories", "prior.zip", *C, "--target", "x=0.5", "--out", "t.png"],
+    ),
+    (
+        "trajectories-target-nan",
+        ["trajectories", "prior.zip", *C, "--target", "nan", "--out", "t.png"],
+    ),
     ("trajectories-empty-label", ["trajectories", "=prior.zip", *C, "--out", "t.png"]),
     ("trajectories-empty-path", ["trajectories", "a=", *C, "--out", "t.png"]),
     (

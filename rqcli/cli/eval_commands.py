@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -19,6 +20,7 @@ from rqcli.cli.app import (
     print_notice,
     resolve_model,
 )
+from rqcli.errors import RQError
 
 
 @app.command("eval")
@@ -134,14 +136,33 @@ def trajectories(
     max_steps: Annotated[
         int | None, typer.Option(min=1, help="Cut each episode after N steps.")
     ] = None,
+    target: Annotated[
+        list[str] | None,
+        typer.Option(help="A reference line on the plotted axis: a number (e.g. 0.5), repeatable."),
+    ] = None,
 ) -> None:
     """Plot trajectories (CartPole x(t), parking paths with bay lines, MuJoCo x-y, ...)."""
     from rqcli.inputs import infer_task, labelled_models
     from rqcli.plots import trajectory_plot
 
     labelled = labelled_models(models)
+    targets = {}
+    for text in target or []:
+        try:
+            value = float(text)
+        except ValueError:
+            raise RQError(f"--target expects a number on the plotted axis, got {text!r}") from None
+        if not math.isfinite(value):
+            raise RQError(f"--target must be finite, got {text!r}")
+        targets[f"{value:g}"] = value
     task_obj = infer_task(Path(next(iter(labelled.values()))), None, task)
     result = trajectory_plot(
-        labelled, task_obj, episodes=episodes, seed=seed, out=out, max_steps=max_steps
+        labelled,
+        task_obj,
+        episodes=episodes,
+        seed=seed,
+        out=out,
+        max_steps=max_steps,
+        targets=targets,
     )
     console.print(f"wrote {result['path']} ({result['kind']})")

@@ -1,0 +1,5 @@
+"""``python -m rqcli`` runs the ``rq`` command line."""
+
+from rqcli.cli import main
+
+main()
