@@ -132,3 +132,17 @@ def test_trajectories_draw_the_users_target(tmp_path):
     result = trajectory_plot({"prior": REPO / "priors/cartpole/soft-dqn.zip"}, "cartpole",
                              out=tmp_path / "t.png", max_steps=20, targets={"0.5": 0.5})  # fmt: skip
     assert "target 0.5" in result["legend"] and result["path"].stat().st_size > 0
+
+
+def test_tables_printed_into_a_file_are_not_folded_at_80_columns():
+    code = (
+        "from rqcli.cli.app import console; "
+        "console.print(open('benchmarks/results/demo/compare/results.md').read())"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "COLUMNS"}
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=REPO, timeout=60
+    )
+    rows = [line for line in proc.stdout.splitlines() if line.startswith("|")]
+    source = (REPO / "benchmarks/results/demo/compare/results.md").read_text()
+    assert rows == [line for line in source.splitlines() if line.startswith("|")]
