@@ -1,4 +1,0 @@
-name: hopper_height
-task: hopper
-description: Jump higher (appendix H), r_R = z (torso height)
-expression: z
