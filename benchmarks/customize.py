@@ -1,4 +1,4 @@
-"""Quality of customization (issue 4): residual Q-learning from the benchmark priors.
+"""Quality of customization: residual Q-learning from the benchmark priors.
 
     .venv/bin/python benchmarks/customize.py --only cartpole [--seeds 0,1,2] [--timesteps N]
     .venv/bin/python benchmarks/customize.py --only mountaincar --timesteps 50000
@@ -156,7 +156,7 @@ def run_ppo_sweep(timesteps, episodes, results) -> None:
 
 def write_markdown(results: dict) -> None:
     lines = [
-        "# Customization quality (issue 4)",
+        "# Customization quality",
         "",
         "Residual Q-learning (`rq customize`) from the priors of `benchmarks/priors.py`. 200 deterministic "
         "evaluation episodes (seeds 1000000 + i, identical for every row); mean ± std over episodes for one "

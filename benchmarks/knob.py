@@ -1,4 +1,4 @@
-"""The trade-off knob (issue 15): which omega' / alpha_hat / add-on offset rule keeps the task.
+"""The trade-off knob: which omega' / alpha_hat / add-on offset rule keeps the task.
 
 For one prior and add-on, trains residual Q-learning under each rule at several multiples of
 the auto omega' and several seeds (``rqcli.customization.customize``, the library path of

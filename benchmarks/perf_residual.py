@@ -1,4 +1,4 @@
-"""Wall time per env step: residual soft DQN vs SB3 DQN, residual SAC vs SB3 SAC (issue 4).
+"""Wall time per env step: residual soft DQN vs SB3 DQN, residual SAC vs SB3 SAC.
 
 Identical hyperparameters (the task's YAML entries), same seeds, interleaved repeats in one
 run; the ratio of medians is the cost of customization (target <= 1.15).
@@ -117,7 +117,7 @@ def main() -> None:
     args = ap.parse_args()
     rows = run(args.dqn_steps, args.sac_steps, args.repeats)
     lines = [
-        "# Residual vs vanilla step time (issue 4)",
+        "# Residual vs vanilla step time",
         "",
         "Same hyperparameters (task YAMLs), same seeds, interleaved repeats in one run, 1 torch thread, "
         "this 2-core CPU machine. Time per env step includes env stepping, acting and training.",

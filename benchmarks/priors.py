@@ -157,7 +157,7 @@ def _evaluate(results, name, task, args) -> None:
 
 def write_markdown(results) -> None:
     lines = [
-        "# Priors (issue 3)",
+        "# Priors",
         "",
         "Trained by `benchmarks/priors.py` on this 2-core CPU machine; evaluated on the **basic** reward over "
         "200 deterministic episodes (seeds 1000000 + i).",
